@@ -1,0 +1,336 @@
+"""Particle-interaction operators (equations.md sections 3-6).
+
+Every operator takes the positions, the particle kinds and a CSR neighbour
+list ``(indptr, indices)`` whose pairs include at least all pairs within the
+operator's radius; the operator recomputes distances and applies its own
+radius. Rows of dummy particles are skipped (set to zero): dummies only take
+part in sums as neighbours, and only where the spec says so.
+
+Sign conventions follow equations.md section 1: for SPH expressions
+``r_ij = r_i - r_j`` and ``grad_i W_ij = W'(r_ij) r_ij / r_ij``.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+from numba import njit, prange
+
+from .kernels import mps_weight, quadratic_dw, quadratic_w
+from .particles import DUMMY, FLUID
+
+#: Divergence formula codes used by :func:`divergence` (equations.md section 6).
+BDAF: int = 0
+DDAF: int = 1
+SDAF: int = 2
+DIVERGENCE_FORMULAS: dict[str, int] = {"bdaf": BDAF, "ddaf": DDAF, "sdaf": SDAF}
+
+#: Pressure-gradient forms for :func:`sph_gradient`.
+GRADIENT_DIFFERENCE: int = 0
+GRADIENT_SYMMETRIC: int = 1
+
+
+def lattice_constants(l0: float, re: float, dim: int) -> tuple[float, float]:
+    """Return (n0, lambda) of an interior particle of the ideal square/cubic lattice (section 3).
+
+    n0 = sum_j w(|r_j - r_i|) and lambda = sum_j |r_j - r_i|^2 w_ij / sum_j w_ij,
+    both over all lattice neighbours j != i within r_e.
+    """
+    if l0 <= 0.0 or re <= 0.0:
+        raise ValueError("spacing and effective radius must be positive")
+    m = int(np.ceil(re / l0)) + 1
+    n0 = 0.0
+    moment = 0.0
+    for offset in itertools.product(range(-m, m + 1), repeat=dim):
+        r = l0 * float(np.sqrt(sum(o * o for o in offset)))
+        if 0.0 < r < re:
+            w = re / r - 1.0
+            n0 += w
+            moment += r * r * w
+    return n0, moment / n0
+
+
+@njit(cache=True, parallel=True)
+def pnd(position, kind, indptr, indices, re):
+    """Particle number density n_i = sum_{j != i} w(r_ij) (section 3); all kinds count as j."""
+    n, d = position.shape
+    out = np.zeros(n)
+    for i in prange(n):
+        if kind[i] == DUMMY:
+            continue
+        s = 0.0
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            r2 = 0.0
+            for k in range(d):
+                dx = position[j, k] - position[i, k]
+                r2 += dx * dx
+            s += mps_weight(np.sqrt(r2), re)
+        out[i] = s
+    return out
+
+
+@njit(cache=True, parallel=True)
+def sph_density(position, kind, indptr, indices, h, alpha, mass):
+    """SPH summation density rho_i = sum_j m W_ij incl. the self term (section 4).
+
+    Neighbours j are fluid and wall particles (dummies excluded, section 15).
+    """
+    n, d = position.shape
+    out = np.zeros(n)
+    w0 = quadratic_w(0.0, h, alpha)
+    for i in prange(n):
+        if kind[i] == DUMMY:
+            continue
+        s = w0
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            if kind[j] == DUMMY:
+                continue
+            r2 = 0.0
+            for k in range(d):
+                dx = position[j, k] - position[i, k]
+                r2 += dx * dx
+            s += quadratic_w(np.sqrt(r2), h, alpha)
+        out[i] = mass * s
+    return out
+
+
+@njit(cache=True, parallel=True)
+def divergence(position, velocity, kind, density, indptr, indices, h, alpha, mass, formula):
+    """Velocity divergence D_i by BDAF, DDAF or SDAF (section 6, the paper's eqs. 28, 32, 36).
+
+    * BDAF: D_i = sum_j (m/rho_j) u_j . grad_i W_ij
+    * DDAF: D_i = (1/rho_i) sum_j m (u_j - u_i) . grad_i W_ij
+    * SDAF: D_i = rho_i sum_j m (u_i/rho_i^2 + u_j/rho_j^2) . grad_i W_ij
+
+    Neighbours j are fluid and wall particles (walls carry u = 0); dummy rows are 0.
+    """
+    n, d = position.shape
+    out = np.zeros(n)
+    for i in prange(n):
+        if kind[i] == DUMMY:
+            continue
+        rho_i = density[i]
+        s = 0.0
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            if kind[j] == DUMMY:
+                continue
+            r2 = 0.0
+            for k in range(d):
+                dx = position[i, k] - position[j, k]
+                r2 += dx * dx
+            r = np.sqrt(r2)
+            if r >= 2.0 * h or r == 0.0:
+                continue
+            f = quadratic_dw(r, h, alpha) / r  # grad_i W_ij = f * (r_i - r_j)
+            rho_j = density[j]
+            dot = 0.0
+            for k in range(d):
+                g = f * (position[i, k] - position[j, k])
+                if formula == BDAF:
+                    dot += velocity[j, k] / rho_j * g
+                elif formula == DDAF:
+                    dot += (velocity[j, k] - velocity[i, k]) * g
+                else:
+                    dot += (velocity[i, k] / (rho_i * rho_i) + velocity[j, k] / (rho_j * rho_j)) * g
+            s += mass * dot
+        if formula == BDAF:
+            out[i] = s
+        elif formula == DDAF:
+            out[i] = s / rho_i
+        else:
+            out[i] = rho_i * s
+    return out
+
+
+@njit(cache=True, inline="always")
+def sph_laplacian_weight(r, h, alpha, eta):
+    """Pair weight -2 F_ij = -2 r W'(r) / (r^2 + eta^2) >= 0 of the SPH Laplacian (section 5)."""
+    return -2.0 * r * quadratic_dw(r, h, alpha) / (r * r + eta * eta)
+
+
+@njit(cache=True, parallel=True)
+def sph_laplacian(position, field, kind, indptr, indices, h, alpha, eta, volume):
+    """SPH (Morris / Cummins-Rudman) Laplacian of a scalar field (section 5, the paper's eq. 12).
+
+    <lap phi>_i = sum_j 2 V (phi_i - phi_j) F_ij with uniform volume V = m / rho0 (which
+    keeps the PPE matrix symmetric); fluid and wall neighbours, dummy rows 0.
+    """
+    n, d = position.shape
+    out = np.zeros(n)
+    for i in prange(n):
+        if kind[i] == DUMMY:
+            continue
+        s = 0.0
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            if kind[j] == DUMMY:
+                continue
+            r2 = 0.0
+            for k in range(d):
+                dx = position[j, k] - position[i, k]
+                r2 += dx * dx
+            r = np.sqrt(r2)
+            if r >= 2.0 * h:
+                continue
+            s += volume * sph_laplacian_weight(r, h, alpha, eta) * (field[j] - field[i])
+        out[i] = s
+    return out
+
+
+@njit(cache=True, parallel=True)
+def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
+    """MPS Laplacian <lap phi>_i = 2d/(lambda n0) sum_j (phi_j - phi_i) w_ij (section 3).
+
+    ``field`` has shape (N, m): each column is differentiated independently (a
+    velocity field gives the viscous term). All kinds are neighbours (walls and
+    dummies carry their own, zero, velocity); only fluid rows are computed.
+    """
+    n, d = position.shape
+    m = field.shape[1]
+    out = np.zeros((n, m))
+    c = 2.0 * d / (lam * n0)
+    for i in prange(n):
+        if kind[i] != FLUID:
+            continue
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            r2 = 0.0
+            for k in range(d):
+                dx = position[j, k] - position[i, k]
+                r2 += dx * dx
+            w = mps_weight(np.sqrt(r2), re)
+            if w == 0.0:
+                continue
+            for q in range(m):
+                out[i, q] += c * (field[j, q] - field[i, q]) * w
+    return out
+
+
+@njit(cache=True, parallel=True)
+def mps_gradient(position, pressure, kind, indptr, indices, re, n0):
+    """MPS pressure gradient with p_hat = min (section 3; Koshizuka, Nobe & Oka 1998).
+
+    <grad p>_i = (d/n0) sum_j (p_j - p_hat_i)(r_j - r_i) w_ij / |r_j - r_i|^2, with
+    p_hat_i = min(p_i, min_j p_j) over the neighbours within r_e. Fluid and
+    wall neighbours (dummies excluded); only fluid rows are computed.
+    """
+    n, d = position.shape
+    out = np.zeros((n, d))
+    for i in prange(n):
+        if kind[i] != FLUID:
+            continue
+        p_hat = pressure[i]
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            if kind[j] == DUMMY:
+                continue
+            r2 = 0.0
+            for k in range(d):
+                dx = position[j, k] - position[i, k]
+                r2 += dx * dx
+            if r2 < re * re and pressure[j] < p_hat:
+                p_hat = pressure[j]
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            if kind[j] == DUMMY:
+                continue
+            r2 = 0.0
+            for k in range(d):
+                dx = position[j, k] - position[i, k]
+                r2 += dx * dx
+            w = mps_weight(np.sqrt(r2), re)
+            if w == 0.0:
+                continue
+            f = (pressure[j] - p_hat) * w / r2
+            for k in range(d):
+                out[i, k] += f * (position[j, k] - position[i, k])
+        for k in range(d):
+            out[i, k] *= d / n0
+    return out
+
+
+@njit(cache=True, parallel=True)
+def sph_gradient(position, field, kind, density, indptr, indices, h, alpha, mass, form):
+    """SPH gradient of a scalar field (section 6, "discrete adjoints"); fluid rows only.
+
+    * difference (form 0): G_i = (1/rho_i) sum_j m (phi_j - phi_i) grad_i W_ij
+    * symmetric  (form 1): G_i = rho_i sum_j m (phi_i/rho_i^2 + phi_j/rho_j^2) grad_i W_ij
+
+    Fluid and wall neighbours (dummies excluded).
+    """
+    n, d = position.shape
+    out = np.zeros((n, d))
+    for i in prange(n):
+        if kind[i] != FLUID:
+            continue
+        rho_i = density[i]
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            if kind[j] == DUMMY:
+                continue
+            r2 = 0.0
+            for k in range(d):
+                dx = position[i, k] - position[j, k]
+                r2 += dx * dx
+            r = np.sqrt(r2)
+            if r >= 2.0 * h or r == 0.0:
+                continue
+            f = mass * quadratic_dw(r, h, alpha) / r
+            if form == GRADIENT_DIFFERENCE:
+                f *= (field[j] - field[i]) / rho_i
+            else:
+                rho_j = density[j]
+                f *= rho_i * (field[i] / (rho_i * rho_i) + field[j] / (rho_j * rho_j))
+            for k in range(d):
+                out[i, k] += f * (position[i, k] - position[j, k])
+    return out
+
+
+@njit(cache=True, parallel=True)
+def collision(position, velocity, kind, indptr, indices, distance, restitution, dt):
+    """Collision model of MPS-Basic (section 3) on fluid-fluid and fluid-wall pairs.
+
+    For approaching pairs closer than ``distance`` the relative normal velocity
+    of fluid particle i is reduced: u_i -= (1+e)/2 [(u_i - u_j).e] e, and its
+    position is shifted by the velocity change times dt. All pairs see the
+    velocities from before the collision step, so the result does not depend
+    on the particle order. Updates ``position`` and ``velocity`` in place and
+    returns the number of colliding pairs.
+    """
+    n, d = position.shape
+    du = np.zeros((n, d))
+    hits = np.zeros(n, dtype=np.int64)
+    d2max = distance * distance
+    for i in prange(n):
+        if kind[i] != FLUID:
+            continue
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            if kind[j] == DUMMY:
+                continue
+            r2 = 0.0
+            for k in range(d):
+                dx = position[j, k] - position[i, k]
+                r2 += dx * dx
+            if r2 >= d2max or r2 == 0.0:
+                continue
+            r = np.sqrt(r2)
+            approach = 0.0
+            for k in range(d):
+                approach += (velocity[i, k] - velocity[j, k]) * (position[j, k] - position[i, k])
+            approach /= r
+            if approach <= 0.0:
+                continue
+            hits[i] += 1
+            c = 0.5 * (1.0 + restitution) * approach / r
+            for k in range(d):
+                du[i, k] -= c * (position[j, k] - position[i, k])
+    for i in prange(n):
+        for k in range(d):
+            velocity[i, k] += du[i, k]
+            position[i, k] += du[i, k] * dt
+    return hits.sum()

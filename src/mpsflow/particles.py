@@ -1,0 +1,97 @@
+"""Particle state as a structure of arrays, and the particle kinds.
+
+Every array is indexed by particle. ``position`` and ``velocity`` have shape
+``(N, d)`` with ``d`` = 2 or 3. Kinds follow equations.md section 7:
+
+* ``FLUID``: moves, has a PPE row and a pressure.
+* ``WALL``: fixed (u = 0), has a PPE row (its own source) and a pressure.
+* ``DUMMY``: fixed, counts in the particle number density (and so in the
+  free-surface test) but in nothing else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+FLUID: int = 0
+WALL: int = 1
+DUMMY: int = 2
+KIND_NAMES: dict[int, str] = {FLUID: "fluid", WALL: "wall", DUMMY: "dummy"}
+
+
+@dataclass
+class ParticleState:
+    """Positions, velocities, pressures and per-step diagnostics of all particles.
+
+    ``ids`` are stable particle identifiers (they survive removal of other
+    particles). The diagnostic fields (``pnd``, ``density``, ``divergence``,
+    ``source``, ``surface``) hold the values of the last completed step.
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    kind: np.ndarray
+    pressure: np.ndarray = field(default=None)  # type: ignore[assignment]
+    ids: np.ndarray = field(default=None)  # type: ignore[assignment]
+    pnd: np.ndarray = field(default=None)  # type: ignore[assignment]
+    density: np.ndarray = field(default=None)  # type: ignore[assignment]
+    divergence: np.ndarray = field(default=None)  # type: ignore[assignment]
+    source: np.ndarray = field(default=None)  # type: ignore[assignment]
+    surface: np.ndarray = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        self.position = np.ascontiguousarray(self.position, dtype=np.float64)
+        n, d = self.position.shape
+        if d not in (2, 3):
+            raise ValueError(f"positions must have 2 or 3 columns, got {d}")
+        self.velocity = np.ascontiguousarray(self.velocity, dtype=np.float64).reshape(n, d)
+        self.kind = np.ascontiguousarray(self.kind, dtype=np.int8).reshape(n)
+        zeros = np.zeros(n)
+        for name in ("pressure", "pnd", "density", "divergence", "source"):
+            value = getattr(self, name)
+            setattr(self, name, zeros.copy() if value is None else np.asarray(value, float))
+        if self.ids is None:
+            self.ids = np.arange(n, dtype=np.int64)
+        if self.surface is None:
+            self.surface = np.zeros(n, dtype=np.bool_)
+
+    @property
+    def n(self) -> int:
+        """Number of particles."""
+        return self.position.shape[0]
+
+    @property
+    def dim(self) -> int:
+        """Number of space dimensions d."""
+        return self.position.shape[1]
+
+    def count(self, kind: int) -> int:
+        """Number of particles of one kind."""
+        return int(np.count_nonzero(self.kind == kind))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """All per-particle arrays by name (used for checkpoints and output)."""
+        return {
+            "position": self.position,
+            "velocity": self.velocity,
+            "kind": self.kind,
+            "pressure": self.pressure,
+            "ids": self.ids,
+            "pnd": self.pnd,
+            "density": self.density,
+            "divergence": self.divergence,
+            "source": self.source,
+            "surface": self.surface,
+        }
+
+    def keep(self, mask: np.ndarray) -> None:
+        """Keep only the particles where ``mask`` is true (in place)."""
+        for name, value in self.arrays().items():
+            setattr(self, name, np.ascontiguousarray(value[mask]))
+
+    def permute(self, order: np.ndarray) -> None:
+        """Reorder all particles by the index array ``order`` (in place)."""
+        for name, value in self.arrays().items():
+            setattr(self, name, np.ascontiguousarray(value[order]))

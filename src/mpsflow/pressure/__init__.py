@@ -1,0 +1,18 @@
+"""The pressure Poisson equation: source terms, matrix assembly and linear solvers."""
+
+from .ppe import PPESystem, assemble_ppe
+from .solvers import PRECONDITIONERS, SOLVERS, SolveResult, solve_ppe
+from .sources import SOURCE_TERMS, SourceContext, SourceTerm, source_names
+
+__all__ = [
+    "PPESystem",
+    "PRECONDITIONERS",
+    "SOLVERS",
+    "SOURCE_TERMS",
+    "SolveResult",
+    "SourceContext",
+    "SourceTerm",
+    "assemble_ppe",
+    "solve_ppe",
+    "source_names",
+]

@@ -1,0 +1,171 @@
+"""Assembly of the pressure Poisson equation as a CSR matrix (equations.md section 7).
+
+Unknowns are the fluid and wall particles that are not free-surface particles
+("inner"). For inner particle i the row reads
+
+    sum_j a_ij (p_i - p_j) + (alpha_c rho0 / dt^2) p_i = b_i,
+
+with a_ij = -2 V0 F_ij (SPH Laplacian, section 5) or a_ij = 2d/(lambda n0) w_ij
+(MPS Laplacian, section 3), summed over fluid and wall neighbours. Surface
+neighbours carry the Dirichlet value p_j = 0 and so contribute only to the
+diagonal. The matrix is symmetric, has non-positive off-diagonals and is
+diagonally dominant: an SPD M-matrix, solved by CG.
+
+Rows are assembled directly in CSR form by compiled code (a count pass and a
+fill pass, both parallel over rows); column indices are sorted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from numba import njit, prange
+from scipy.sparse.csgraph import connected_components
+
+from ..kernels import mps_weight
+from ..operators import sph_laplacian_weight
+from ..particles import DUMMY
+
+LAPLACIAN_SPH: int = 0
+LAPLACIAN_MPS: int = 1
+LAPLACIANS: dict[str, int] = {"sph": LAPLACIAN_SPH, "mps": LAPLACIAN_MPS}
+
+
+@njit(cache=True, inline="always")
+def _pair_coefficient(r, laplacian, h, alpha, eta, volume, re, c_mps):
+    if laplacian == LAPLACIAN_SPH:
+        if r >= 2.0 * h:
+            return 0.0
+        return volume * sph_laplacian_weight(r, h, alpha, eta)
+    return c_mps * mps_weight(r, re)
+
+
+@njit(cache=True, parallel=True)
+def _row_counts(position, kind, unknown, rows, indptr, indices, laplacian, h, alpha, eta,
+                volume, re, c_mps):
+    nrow = rows.shape[0]
+    d = position.shape[1]
+    counts = np.zeros(nrow, dtype=np.int64)
+    for r in prange(nrow):
+        i = rows[r]
+        c = 1
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            if kind[j] == DUMMY or unknown[j] < 0:
+                continue
+            r2 = 0.0
+            for k in range(d):
+                dx = position[j, k] - position[i, k]
+                r2 += dx * dx
+            if _pair_coefficient(np.sqrt(r2), laplacian, h, alpha, eta, volume, re, c_mps) > 0.0:
+                c += 1
+        counts[r] = c
+    return counts
+
+
+@njit(cache=True, parallel=True)
+def _fill_rows(position, kind, unknown, rows, indptr, indices, laplacian, h, alpha, eta,
+               volume, re, c_mps, diag_extra, row_ptr, cols, vals, dirichlet_sum):
+    nrow = rows.shape[0]
+    d = position.shape[1]
+    for r in prange(nrow):
+        i = rows[r]
+        pos = row_ptr[r]
+        diag_pos = -1
+        diag = diag_extra
+        boundary = 0.0
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            if kind[j] == DUMMY:
+                continue
+            r2 = 0.0
+            for k in range(d):
+                dx = position[j, k] - position[i, k]
+                r2 += dx * dx
+            a = _pair_coefficient(np.sqrt(r2), laplacian, h, alpha, eta, volume, re, c_mps)
+            if a <= 0.0:
+                continue
+            diag += a
+            uj = unknown[j]
+            if uj < 0:
+                boundary += a
+                continue
+            if diag_pos < 0 and uj > r:
+                diag_pos = pos
+                pos += 1
+            cols[pos] = uj
+            vals[pos] = -a
+            pos += 1
+        if diag_pos < 0:
+            diag_pos = pos
+        cols[diag_pos] = r
+        vals[diag_pos] = diag
+        dirichlet_sum[r] = boundary
+
+
+@dataclass
+class PPESystem:
+    """An assembled PPE: matrix over the unknowns and the particle index of each unknown."""
+
+    matrix: sp.csr_matrix
+    rows: np.ndarray  # particle index of each unknown
+    isolated: int  # unknowns in clusters with no Dirichlet neighbour (diagonal doubled)
+
+
+def assemble_ppe(
+    position: np.ndarray,
+    kind: np.ndarray,
+    surface: np.ndarray,
+    indptr: np.ndarray,
+    indices: np.ndarray,
+    *,
+    laplacian: str,
+    h: float,
+    alpha: float,
+    eta: float,
+    volume: float,
+    re_lap: float,
+    n0_lap: float,
+    lambda_lap: float,
+    compressibility_diagonal: float,
+) -> PPESystem:
+    """Assemble the PPE matrix of section 7 for the inner (non-surface, non-dummy) particles.
+
+    ``compressibility_diagonal`` is alpha_c rho0 / dt^2 (1/m^2). Clusters of
+    inner particles with no free-surface neighbour have their diagonal
+    doubled, the safeguard of MPS-Basic, so the system stays well posed.
+    """
+    if laplacian not in LAPLACIANS:
+        raise ValueError(f"unknown laplacian {laplacian!r}; allowed: {', '.join(LAPLACIANS)}")
+    code = LAPLACIANS[laplacian]
+    dim = position.shape[1]
+    c_mps = 2.0 * dim / (lambda_lap * n0_lap)
+    inner = (kind != DUMMY) & ~surface
+    rows = np.flatnonzero(inner)
+    unknown = np.full(kind.shape[0], -1, dtype=np.int64)
+    unknown[rows] = np.arange(rows.shape[0])
+    args = (position, kind, unknown, rows, indptr, indices, code, h, alpha, eta, volume, re_lap,
+            c_mps)
+    counts = _row_counts(*args)
+    row_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
+    np.cumsum(counts, out=row_ptr[1:])
+    cols = np.empty(row_ptr[-1], dtype=np.int32)
+    vals = np.empty(row_ptr[-1])
+    dirichlet_sum = np.zeros(rows.shape[0])
+    _fill_rows(*args, compressibility_diagonal, row_ptr, cols, vals, dirichlet_sum)
+    m = rows.shape[0]
+    matrix = sp.csr_matrix((vals, cols, row_ptr), shape=(m, m))
+    matrix.has_sorted_indices = True
+    isolated = 0
+    if m:
+        ncomp, labels = connected_components(matrix, directed=False)
+        grounded = np.zeros(ncomp, dtype=bool)
+        grounded[labels[dirichlet_sum > 0.0]] = True
+        floating = ~grounded[labels]
+        isolated = int(floating.sum())
+        if isolated:
+            diag_index = np.flatnonzero(np.repeat(np.arange(m), counts) == cols)
+            vals[diag_index[floating]] *= 2.0
+    return PPESystem(matrix, rows, isolated)
