@@ -1,0 +1,397 @@
+"""Typed case configuration (TOML), validation and command-line overrides.
+
+A case file composes the primitives of :mod:`mpsflow.geometry`: fluid blocks,
+a tank, obstacles, probes, physical constants, numerics, time stepping, the
+linear solver and the output schedule. Every option has a unit and a default
+(equations.md section 15). Lengths in ``[numerics]`` are in units of the
+particle spacing l0; all other lengths are in metres.
+
+Invalid input raises :class:`ConfigError`, whose message is one line naming
+the field, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import difflib
+import re
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .pressure.sources import source_names
+
+#: Fewest particles a fluid block may have across its thinnest side.
+MIN_PARTICLES_ACROSS: int = 3
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot run; ``str(err)`` is a one-line explanation."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_default=True)
+
+
+Vector = Annotated[list[float], Field(min_length=2, max_length=3)]
+
+
+class Physics(_Model):
+    """Physical constants."""
+
+    density: float = Field(1000.0, gt=0, description="reference density rho0 (kg/m^3)")
+    gravity: Vector = Field([0.0, -9.81], description="gravity vector (m/s^2)")
+    viscosity: float = Field(1.0e-6, ge=0, description="kinematic viscosity nu (m^2/s)")
+
+
+class Particles(_Model):
+    """Resolution: the spacing l0 directly, or a target total particle count."""
+
+    spacing: float | None = Field(None, gt=0, description="particle spacing l0 (m)")
+    target_count: int | None = Field(
+        None, gt=0, le=50_000_000,
+        description="total particles (fluid + wall + dummy) from which l0 is derived")
+
+    @model_validator(mode="after")
+    def _one_of(self) -> Particles:
+        if (self.spacing is None) == (self.target_count is None):
+            raise ValueError("set exactly one of particles.spacing and particles.target_count")
+        return self
+
+
+class Fluid(_Model):
+    """A rectangular block of fluid (box in 3D)."""
+
+    lower: Vector = Field(description="lower corner (m)")
+    upper: Vector = Field(description="upper corner (m)")
+    velocity: Vector | None = Field(None, description="initial velocity (m/s); default at rest")
+
+
+class Tank(_Model):
+    """An open-top tank; ``lower``/``upper`` bound its inside, walls rise to upper[-1]."""
+
+    lower: Vector = Field(description="inner lower corner (m)")
+    upper: Vector = Field(description="inner upper corner; upper[-1] is the wall height (m)")
+    wall_layers: int = Field(2, ge=1, le=6, description="layers of wall particles (in the PPE)")
+    dummy_layers: int = Field(2, ge=0, le=6, description="layers of dummy particles behind them")
+
+
+class Obstacle(_Model):
+    """A solid box inside the domain."""
+
+    lower: Vector = Field(description="lower corner (m)")
+    upper: Vector = Field(description="upper corner (m)")
+    wall_layers: int = Field(2, ge=1, le=6, description="layers of wall particles")
+    dummy_layers: int = Field(2, ge=0, le=6, description="layers of dummy particles inside")
+
+
+class Probe(_Model):
+    """A named measuring point."""
+
+    name: str = Field(pattern=r"^[A-Za-z][A-Za-z0-9_-]*$", description="probe name")
+    position: Vector = Field(description="position (m)")
+
+
+class Domain(_Model):
+    """Fluid particles leaving this box are removed and counted; default: solids' box + margin."""
+
+    lower: Vector | None = Field(None, description="lower corner (m)")
+    upper: Vector | None = Field(None, description="upper corner (m)")
+    margin: float = Field(0.1, ge=0, description="margin added to the default box (m)")
+
+
+class Numerics(_Model):
+    """Discretisation choices (lengths in units of l0)."""
+
+    source: str = Field("sdaf", description="PPE source term: " + ", ".join(source_names()))
+    laplacian: Literal["sph", "mps"] = Field("sph", description="Laplacian in the PPE")
+    density_model: Literal["summation", "constant", "pnd"] = Field(
+        "summation", description="density in the SPH sums")
+    gradient: Literal["mps", "sph"] = Field(
+        "mps", description="pressure gradient: MPS with p_hat = min, or SPH symmetric")
+    smoothing_length: float = Field(1.3, ge=0.8, le=3.0, description="kernel h (l0)")
+    eta: float = Field(0.1, gt=0, le=1.0, description="Laplacian regulariser eta (h)")
+    pnd_radius: float = Field(2.1, ge=1.2, le=5.0, description="r_e of PND and gradient (l0)")
+    laplacian_radius: float = Field(4.0, ge=1.2, le=6.0, description="r_e of MPS Laplacian (l0)")
+    surface_threshold: float = Field(0.97, gt=0, lt=1, description="beta: surface if n < beta n0")
+    collision: bool = Field(True, description="apply the collision model")
+    collision_distance: float = Field(0.5, gt=0, lt=1, description="collision distance (l0)")
+    restitution: float = Field(0.2, ge=0, le=1, description="collision restitution coefficient")
+    compressibility: float = Field(0.45e-9, ge=0, le=1e-5, description="alpha_c (1/Pa)")
+    pnd_relaxation: float = Field(0.2, gt=0, le=1, description="gamma of the pnd source")
+    clip_negative_pressure: bool = Field(True, description="set p < 0 to 0 after the solve")
+    neighbor_skin: float = Field(0.5, ge=0, le=2, description="Verlet skin of the list (l0)")
+
+    @field_validator("source")
+    @classmethod
+    def _known_source(cls, value: str) -> str:
+        if value not in source_names():
+            raise ValueError(f"unknown source term; allowed: {', '.join(source_names())}")
+        return value
+
+
+class Time(_Model):
+    """Time stepping."""
+
+    end_time: float = Field(1.0, gt=0, description="simulated end time (s)")
+    courant: float = Field(0.2, gt=0, le=1, description="Courant number C: dt <= C l0 / u_max")
+    dt_max: float | None = Field(
+        None, gt=0, description="largest dt (s); default 0.01 s/m x l0")
+    dt_fixed: float | None = Field(None, gt=0, description="fixed dt (s), overrides adaptive dt")
+
+
+class Solver(_Model):
+    """Linear solver of the PPE."""
+
+    method: Literal["cg", "bicgstab", "direct"] = Field("cg", description="Krylov method")
+    preconditioner: Literal["jacobi", "amg", "none"] = Field("jacobi", description="M^-1")
+    rtol: float = Field(1e-8, gt=0, lt=1, description="relative residual tolerance")
+    max_iterations: int = Field(2000, gt=0, description="iteration limit")
+
+
+class Output(_Model):
+    """What is written, and how often."""
+
+    frame_interval: float = Field(0.02, ge=0, description="VTU frame interval (s); 0: none")
+    probe_interval: float = Field(0.001, ge=0, description="probe interval (s); 0: every step")
+
+
+class CaseConfig(_Model):
+    """A complete, runnable case."""
+
+    name: str = Field("case", pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", description="case name")
+    description: str = Field("", description="one-line description")
+    dimension: Literal[2, 3] = Field(2, description="number of space dimensions")
+    physics: Physics = Field(default_factory=Physics)
+    particles: Particles
+    fluid: list[Fluid] = Field(min_length=1, description="fluid blocks")
+    tank: Tank | None = None
+    obstacles: list[Obstacle] = Field(default_factory=list)
+    domain: Domain = Field(default_factory=Domain)
+    probes: list[Probe] = Field(default_factory=list)
+    numerics: Numerics = Field(default_factory=Numerics)
+    time: Time = Field(default_factory=Time)
+    solver: Solver = Field(default_factory=Solver)
+    output: Output = Field(default_factory=Output)
+
+    @model_validator(mode="after")
+    def _geometry(self) -> CaseConfig:
+        d = self.dimension
+        vectors: list[tuple[str, list[float] | None]] = [("physics.gravity", self.physics.gravity)]
+        for i, f in enumerate(self.fluid):
+            vectors += [(f"fluid.{i}.lower", f.lower), (f"fluid.{i}.upper", f.upper),
+                        (f"fluid.{i}.velocity", f.velocity)]
+        boxes: list[tuple[str, Any]] = [(f"fluid.{i}", f) for i, f in enumerate(self.fluid)]
+        if self.tank is not None:
+            boxes.append(("tank", self.tank))
+        boxes += [(f"obstacles.{i}", o) for i, o in enumerate(self.obstacles)]
+        for name, box in boxes:
+            vectors += [(f"{name}.lower", box.lower), (f"{name}.upper", box.upper)]
+        vectors += [(f"probes.{i}.position", p.position) for i, p in enumerate(self.probes)]
+        vectors += [("domain.lower", self.domain.lower), ("domain.upper", self.domain.upper)]
+        for name, vec in vectors:
+            if vec is not None and len(vec) != d:
+                raise ConfigError(f"{name} = {vec}: needs {d} components (dimension = {d})")
+        for name, box in boxes:
+            if any(lo >= hi for lo, hi in zip(box.lower, box.upper, strict=True)):
+                raise ConfigError(f"{name}: lower {box.lower} must be below upper {box.upper} "
+                                  "in every component")
+        if self.tank is not None:
+            t = self.tank
+            for i, f in enumerate(self.fluid):
+                if any(lo < tl - 1e-12 or hi > th + 1e-12 for lo, hi, tl, th in
+                       zip(f.lower, f.upper, t.lower, t.upper, strict=True)):
+                    raise ConfigError(
+                        f"fluid.{i} = {f.lower}..{f.upper}: fluid block lies outside the tank "
+                        f"interior {t.lower}..{t.upper}")
+        for i, f in enumerate(self.fluid):
+            for k, o in enumerate(self.obstacles):
+                if all(ol <= fl and fh <= oh for fl, fh, ol, oh in
+                       zip(f.lower, f.upper, o.lower, o.upper, strict=True)):
+                    raise ConfigError(f"fluid.{i} lies entirely inside obstacles.{k}")
+        if self.particles.spacing is not None:
+            self.check_spacing(self.particles.spacing)
+        lower, upper = self.domain_box()
+        for i, p in enumerate(self.probes):
+            if any(x < lo or x > hi for x, lo, hi in zip(p.position, lower, upper, strict=True)):
+                raise ConfigError(f"probes.{i}.position = {p.position}: outside the domain "
+                                  f"{lower.tolist()}..{upper.tolist()}")
+        names = [p.name for p in self.probes]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"probes: names must be unique, got {names}")
+        return self
+
+    def check_spacing(self, l0: float) -> None:
+        """Raise ConfigError if spacing ``l0`` resolves a fluid block by too few particles."""
+        for i, f in enumerate(self.fluid):
+            thinnest = min(hi - lo for lo, hi in zip(f.lower, f.upper, strict=True))
+            if thinnest / l0 < MIN_PARTICLES_ACROSS - 0.5:
+                raise ConfigError(
+                    f"particles.spacing = {l0:g}: too coarse for fluid.{i} "
+                    f"({thinnest:g} m thin); allowed: at most {thinnest / MIN_PARTICLES_ACROSS:g} m "
+                    f"({MIN_PARTICLES_ACROSS} particles across)")
+
+    def domain_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """The box outside which fluid particles are removed (m)."""
+        boxes = [(f.lower, f.upper) for f in self.fluid] + [(o.lower, o.upper)
+                                                            for o in self.obstacles]
+        if self.tank is not None:
+            boxes.append((self.tank.lower, self.tank.upper))
+        lower = np.min([b[0] for b in boxes], axis=0) - self.domain.margin
+        upper = np.max([b[1] for b in boxes], axis=0) + self.domain.margin
+        if self.domain.lower is not None:
+            lower = np.asarray(self.domain.lower, float)
+        if self.domain.upper is not None:
+            upper = np.asarray(self.domain.upper, float)
+        return lower, upper
+
+
+# ---------------------------------------------------------------------------
+# parsing, overrides and error messages
+
+
+def _model_at(model: type[BaseModel], loc: tuple[Any, ...]) -> type[BaseModel] | None:
+    """The model class reached by following ``loc`` (field names and list indices)."""
+    current: Any = model
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        if not (isinstance(current, type) and issubclass(current, BaseModel)):
+            return None
+        field = current.model_fields.get(part)
+        if field is None:
+            return None
+        current = _unwrap(field.annotation)
+    return current if isinstance(current, type) and issubclass(current, BaseModel) else None
+
+
+def _unwrap(annotation: Any) -> Any:
+    """The BaseModel inside Optional[...] / list[...] annotations, else the annotation."""
+    args = getattr(annotation, "__args__", None)
+    if args:
+        for arg in args:
+            inner = _unwrap(arg)
+            if isinstance(inner, type) and issubclass(inner, BaseModel):
+                return inner
+    return annotation
+
+
+def _format_loc(loc: tuple[Any, ...]) -> str:
+    return ".".join(str(p) for p in loc)
+
+
+def format_validation_error(exc: ValidationError, model: type[BaseModel] = CaseConfig) -> str:
+    """One line describing the first error of a pydantic ValidationError."""
+    err = exc.errors(include_url=False)[0]
+    loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-")))
+    where = _format_loc(loc)
+    if err["type"] == "extra_forbidden":
+        parent = _model_at(model, loc[:-1])
+        key = str(loc[-1])
+        hint = ""
+        if parent is not None:
+            close = difflib.get_close_matches(key, list(parent.model_fields), n=1)
+            if close:
+                hint = f"; did you mean '{_format_loc((*loc[:-1], close[0]))}'?"
+            else:
+                hint = f"; allowed keys: {', '.join(parent.model_fields)}"
+        return f"unknown key '{where}'{hint}"
+    msg = err["msg"]
+    ctx = err.get("ctx") or {}
+    inner = ctx.get("error")
+    if isinstance(inner, ConfigError):
+        return str(inner)
+    msg = re.sub(r"^(Value error|Assertion failed), ", "", msg)
+    value = err.get("input")
+    if err["type"] == "missing":
+        return f"{where}: required field is missing"
+    shown = repr(value) if not isinstance(value, dict) else "{...}"
+    return f"{where} = {shown}: {msg}" if where else msg
+
+
+def validate_config(data: dict[str, Any]) -> CaseConfig:
+    """Validate a configuration mapping; raise ConfigError with a one-line message."""
+    try:
+        return CaseConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc)) from None
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Split ``key.path=value``; the value is read as a TOML value, else kept as a string."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected key=value, e.g. numerics.source=ddaf")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.([A-Za-z_][A-Za-z0-9_]*|\d+))*", key):
+        raise ConfigError(f"--set {text!r}: {key!r} is not a dotted key such as time.end_time")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key.split("."), value
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str] | dict[str, Any]) -> dict[str, Any]:
+    """Return a copy of ``data`` with dotted-key overrides applied (lists indexed by integers).
+
+    Setting ``particles.spacing`` clears ``particles.target_count`` and vice versa.
+    """
+    import copy
+
+    out = copy.deepcopy(data)
+    items = (
+        [parse_override(o) for o in overrides]
+        if isinstance(overrides, list)
+        else [(k.split("."), v) for k, v in overrides.items()]
+    )
+    for path, value in items:
+        node: Any = out
+        for depth, part in enumerate(path[:-1]):
+            where = ".".join(path[: depth + 1])
+            if isinstance(node, list):
+                if not part.isdigit() or int(part) >= len(node):
+                    raise ConfigError(f"--set {'.'.join(path)}: no item {part} in {where}")
+                node = node[int(part)]
+            else:
+                if part not in node or node[part] is None:
+                    node[part] = {}
+                node = node[part]
+        last = path[-1]
+        if isinstance(node, list):
+            if not last.isdigit() or int(last) >= len(node):
+                raise ConfigError(f"--set {'.'.join(path)}: no item {last} in the list")
+            node[int(last)] = value
+        elif isinstance(node, dict):
+            node[last] = value
+            if path[:-1] == ["particles"] and last in ("spacing", "target_count"):
+                node.pop("target_count" if last == "spacing" else "spacing", None)
+        else:
+            raise ConfigError(f"--set {'.'.join(path)}: {'.'.join(path[:-1])} is not a table")
+    return out
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML case file into a mapping; raise ConfigError on unreadable or invalid TOML."""
+    p = Path(path)
+    try:
+        return tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"case file {str(p)!r} not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: invalid TOML: {exc}") from None
+
+
+def to_dict(config: CaseConfig) -> dict[str, Any]:
+    """The configuration as plain data (None values dropped; TOML has no null)."""
+    return _drop_none(config.model_dump(mode="json"))
+
+
+def _drop_none(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _drop_none(v) for k, v in obj.items() if v is not None}
+    if isinstance(obj, list):
+        return [_drop_none(v) for v in obj]
+    return obj

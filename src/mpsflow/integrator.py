@@ -1,0 +1,236 @@
+"""The semi-implicit MPS time step (equations.md section 8).
+
+One call of :func:`advance` moves a :class:`~mpsflow.particles.ParticleState`
+from t^n to t^{n+1}:
+
+1. neighbour list (rebuilt only when particles moved more than skin/2);
+2. explicit step: u* = u^n + dt (g + nu lap u^n), r* = r^n + dt u* (fluid);
+3. collision model on fluid-fluid and fluid-wall pairs (optional);
+4. particle number density n* at r* and free-surface flags n* < beta n0;
+5. density rho* (summation, constant or PND-based) and the source term;
+6. PPE assembly and solve, warm-started from p^n, then p < 0 clipped to 0;
+7. pressure-gradient correction u^{n+1} = u* - dt/rho0 grad p,
+   r^{n+1} = r* - dt^2/rho0 grad p.
+
+The function never reads configuration files or writes output; its inputs are
+the state, the neighbour list and a :class:`Scheme` of derived constants.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import operators
+from .kernels import QUADRATIC_SUPPORT, quadratic_alpha
+from .neighbors import NeighborList
+from .particles import DUMMY, FLUID, ParticleState
+from .pressure import SOURCE_TERMS, SourceContext, assemble_ppe, solve_ppe
+
+DENSITY_MODELS: tuple[str, ...] = ("summation", "constant", "pnd")
+GRADIENTS: tuple[str, ...] = ("mps", "sph")
+
+#: Phases of a step, in order, as reported by :class:`PhaseTimer`.
+PHASES: tuple[str, ...] = (
+    "neighbours",
+    "explicit",
+    "collision",
+    "pnd_surface",
+    "source",
+    "assembly",
+    "solve",
+    "correction",
+)
+
+
+@dataclass(frozen=True)
+class Scheme:
+    """Every constant a time step needs, with lengths in metres (derived from l0)."""
+
+    dim: int
+    l0: float
+    rho0: float
+    gravity: tuple[float, ...]
+    viscosity: float
+    source: str
+    laplacian: str
+    density_model: str
+    gradient: str
+    h: float
+    eta: float
+    re_pnd: float
+    re_lap: float
+    beta: float
+    collision: bool
+    collision_distance: float
+    restitution: float
+    compressibility: float
+    relaxation: float
+    clip_negative_pressure: bool
+    skin: float
+    solver: str = "cg"
+    preconditioner: str = "jacobi"
+    rtol: float = 1e-8
+    max_iterations: int = 2000
+    # derived constants, filled in __post_init__
+    alpha: float = field(init=False)
+    mass: float = field(init=False)
+    volume: float = field(init=False)
+    n0: float = field(init=False)
+    n0_lap: float = field(init=False)
+    lambda_lap: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        if self.source not in SOURCE_TERMS:
+            raise ValueError(f"unknown source {self.source!r}; allowed: {', '.join(SOURCE_TERMS)}")
+        if self.density_model not in DENSITY_MODELS:
+            raise ValueError(f"unknown density model {self.density_model!r}")
+        if self.gradient not in GRADIENTS:
+            raise ValueError(f"unknown gradient {self.gradient!r}")
+        set_ = object.__setattr__
+        set_(self, "alpha", quadratic_alpha(self.h, self.dim))
+        set_(self, "volume", self.l0**self.dim)
+        set_(self, "mass", self.rho0 * self.l0**self.dim)
+        set_(self, "n0", operators.lattice_constants(self.l0, self.re_pnd, self.dim)[0])
+        n0_lap, lam = operators.lattice_constants(self.l0, self.re_lap, self.dim)
+        set_(self, "n0_lap", n0_lap)
+        set_(self, "lambda_lap", lam)
+
+    @property
+    def radius(self) -> float:
+        """Largest interaction radius of any operator (the neighbour-search radius)."""
+        return max(QUADRATIC_SUPPORT * self.h, self.re_lap, self.re_pnd, self.collision_distance)
+
+
+class PhaseTimer:
+    """Accumulates wall time per phase of the time step."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+
+    @contextmanager
+    def phase(self, name: str) -> Iterator[None]:
+        """Time the body of a ``with`` block under ``name``."""
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] += time.perf_counter() - start
+
+    def total(self) -> float:
+        """Sum over all phases (s)."""
+        return float(sum(self.seconds.values()))
+
+
+@dataclass
+class StepInfo:
+    """Diagnostics of one time step."""
+
+    dt: float
+    iterations: int
+    residual: float
+    converged: bool
+    unknowns: int
+    surface: int
+    isolated: int
+    collisions: int
+    rebuilt: bool
+
+
+def density_field(state_kind: np.ndarray, position: np.ndarray, pnd: np.ndarray,
+                  nlist: NeighborList, scheme: Scheme) -> np.ndarray:
+    """Density rho_i entering the SPH sums (section 15): summation, constant rho0 or rho0 n_i/n0."""
+    if scheme.density_model == "summation":
+        rho = operators.sph_density(position, state_kind, nlist.indptr, nlist.indices,
+                                    scheme.h, scheme.alpha, scheme.mass)
+    elif scheme.density_model == "pnd":
+        rho = scheme.rho0 * pnd / scheme.n0
+    else:
+        rho = np.full(position.shape[0], scheme.rho0)
+    rho[state_kind == DUMMY] = scheme.rho0
+    return rho
+
+
+def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float,
+            timer: PhaseTimer | None = None) -> StepInfo:
+    """Advance ``state`` by one semi-implicit step of size ``dt`` (section 8), in place."""
+    timer = timer or PhaseTimer()
+    kind = state.kind
+    fluid = kind == FLUID
+    with timer.phase("neighbours"):
+        rebuilt = nlist.update(state.position)
+    with timer.phase("explicit"):
+        acc = np.zeros_like(state.velocity)
+        acc[fluid] = scheme.gravity
+        if scheme.viscosity > 0.0:
+            acc += scheme.viscosity * operators.mps_laplacian(
+                state.position, state.velocity, kind, nlist.indptr, nlist.indices,
+                scheme.re_lap, scheme.n0_lap, scheme.lambda_lap)
+        velocity = state.velocity + dt * acc
+        position = state.position + dt * velocity
+    collisions = 0
+    if scheme.collision:
+        with timer.phase("collision"):
+            collisions = int(operators.collision(
+                position, velocity, kind, nlist.indptr, nlist.indices,
+                scheme.collision_distance, scheme.restitution, dt))
+    with timer.phase("neighbours"):
+        rebuilt = nlist.update(position) or rebuilt
+    indptr, indices = nlist.indptr, nlist.indices
+    with timer.phase("pnd_surface"):
+        n_star = operators.pnd(position, kind, indptr, indices, scheme.re_pnd)
+        surface = (kind != DUMMY) & (n_star < scheme.beta * scheme.n0)
+    with timer.phase("source"):
+        rho = density_field(kind, position, n_star, nlist, scheme)
+        ctx = SourceContext(position, velocity, kind, rho, n_star, indptr, indices, dt,
+                            scheme.n0, scheme.h, scheme.alpha, scheme.mass, scheme.relaxation)
+        div = SOURCE_TERMS[scheme.source].divergence(ctx)
+        rhs = -(scheme.rho0 / dt) * div
+    with timer.phase("assembly"):
+        system = assemble_ppe(
+            position, kind, surface, indptr, indices, laplacian=scheme.laplacian,
+            h=scheme.h, alpha=scheme.alpha, eta=scheme.eta, volume=scheme.volume,
+            re_lap=scheme.re_lap, n0_lap=scheme.n0_lap, lambda_lap=scheme.lambda_lap,
+            compressibility_diagonal=scheme.compressibility * scheme.rho0 / dt**2)
+    with timer.phase("solve"):
+        result = solve_ppe(system.matrix, rhs[system.rows], state.pressure[system.rows],
+                           method=scheme.solver, preconditioner=scheme.preconditioner,
+                           rtol=scheme.rtol, max_iterations=scheme.max_iterations)
+        pressure = np.zeros(state.n)
+        pressure[system.rows] = result.x
+        if scheme.clip_negative_pressure:
+            np.maximum(pressure, 0.0, out=pressure)
+    with timer.phase("correction"):
+        if scheme.gradient == "mps":
+            grad = operators.mps_gradient(position, pressure, kind, indptr, indices,
+                                          scheme.re_pnd, scheme.n0)
+        else:
+            grad = operators.sph_gradient(position, pressure, kind, rho, indptr, indices,
+                                          scheme.h, scheme.alpha, scheme.mass,
+                                          operators.GRADIENT_SYMMETRIC)
+        velocity -= (dt / scheme.rho0) * grad
+        position -= (dt * dt / scheme.rho0) * grad
+    state.position, state.velocity, state.pressure = position, velocity, pressure
+    state.pnd, state.density, state.divergence, state.source = n_star, rho, div, rhs
+    state.surface = surface
+    return StepInfo(dt, result.iterations, result.residual, result.converged,
+                    int(system.rows.shape[0]), int(surface.sum()), system.isolated,
+                    collisions, rebuilt)
+
+
+def remove_outside(state: ParticleState, lower: np.ndarray, upper: np.ndarray) -> int:
+    """Remove fluid particles outside the box [lower, upper] or with non-finite position.
+
+    Returns how many were removed.
+    """
+    inside = np.all((state.position >= lower) & (state.position <= upper), axis=1)
+    lost = (state.kind == FLUID) & ~inside
+    count = int(lost.sum())
+    if count:
+        state.keep(~lost)
+    return count

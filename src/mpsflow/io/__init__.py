@@ -1,0 +1,29 @@
+"""File input/output of mpsflow.
+
+The physics code never writes files; every format lives here and every write
+is atomic (:mod:`mpsflow.io.atomic`):
+
+* :mod:`mpsflow.io.vtk`: VTU particle frames and the PVD time series.
+* :mod:`mpsflow.io.tables`: CSV tables, JSON and TOML documents.
+"""
+
+from mpsflow.io.atomic import atomic_path, atomic_write_bytes, atomic_write_text, temp_path_for
+from mpsflow.io.tables import read_csv, to_builtin, write_csv, write_json, write_toml
+from mpsflow.io.vtk import FRAME_FIELDS, frame_point_data, read_frame, write_frame, write_pvd
+
+__all__ = [
+    "FRAME_FIELDS",
+    "atomic_path",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "frame_point_data",
+    "read_csv",
+    "read_frame",
+    "temp_path_for",
+    "to_builtin",
+    "write_csv",
+    "write_json",
+    "write_pvd",
+    "write_frame",
+    "write_toml",
+]
