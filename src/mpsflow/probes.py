@@ -90,7 +90,9 @@ class ProbeRecorder:
     def columns(self) -> dict[str, np.ndarray]:
         """The recorded series as named columns."""
         data = np.asarray(self._rows, dtype=float).reshape(-1, len(self.column_names))
-        return {name: data[:, k] for k, name in enumerate(self.column_names)}
+        columns = {name: data[:, k] for k, name in enumerate(self.column_names)}
+        columns["step"] = columns["step"].astype(np.int64)
+        return columns
 
     def load(self, columns: dict[str, np.ndarray]) -> None:
         """Replace the recorded rows by previously saved columns (for resuming a run)."""
