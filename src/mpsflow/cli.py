@@ -85,7 +85,8 @@ class ProgressDisplay:
 def _print_summary(result: RunResult) -> None:
     s = result.summary
     console.print(
-        f"[bold]{s['case']}[/] ({s['source']}): {s['steps']} steps to t = {s['simulated_time']:.4g} s"
+        f"[bold]{s['case']}[/] ({s['source']}): {s['steps']} steps to "
+        f"t = {s['simulated_time']:.4g} s"
         f" in {s['wall_time']:.2f} s wall, {s['particle_steps_per_second']:,.0f} particle-steps/s, "
         f"{s['particles_final']['total']} particles ({s['particles_lost']} lost), "
         f"PPE iterations mean {s['ppe_iterations_mean']:.1f} / max {s['ppe_iterations_max']}")

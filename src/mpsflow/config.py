@@ -230,7 +230,8 @@ class CaseConfig(_Model):
             if thinnest / l0 < MIN_PARTICLES_ACROSS - 0.5:
                 raise ConfigError(
                     f"particles.spacing = {l0:g}: too coarse for fluid.{i} "
-                    f"({thinnest:g} m thin); allowed: at most {thinnest / MIN_PARTICLES_ACROSS:g} m "
+                    f"({thinnest:g} m thin); allowed: at most "
+                    f"{thinnest / MIN_PARTICLES_ACROSS:g} m "
                     f"({MIN_PARTICLES_ACROSS} particles across)")
 
     def domain_box(self) -> tuple[np.ndarray, np.ndarray]:

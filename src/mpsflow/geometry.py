@@ -41,7 +41,9 @@ class FluidBlock:
     def points(self, l0: float) -> np.ndarray:
         """Lattice points of the block."""
         lo = np.asarray(self.lower, float)
-        counts = np.array([cell_count(u - lo_k, l0) for lo_k, u in zip(lo, self.upper, strict=True)])
+        counts = np.array(
+            [cell_count(u - lo_k, l0) for lo_k, u in zip(lo, self.upper, strict=True)]
+        )
         return _lattice(lo, counts, l0)
 
 

@@ -150,7 +150,9 @@ def find_pairs(position: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndar
     _, cell_start, cell_particles = _bin_particles(position, lower, radius, shape)
     offsets = _cell_offsets(dim)
     r2max = radius * radius
-    counts = _count_pairs(position, lower, radius, shape, offsets, cell_start, cell_particles, r2max)
+    counts = _count_pairs(
+        position, lower, radius, shape, offsets, cell_start, cell_particles, r2max
+    )
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(counts, out=indptr[1:])
     indices = np.empty(indptr[-1], dtype=np.int64)

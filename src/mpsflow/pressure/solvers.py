@@ -51,7 +51,7 @@ def solve_ppe(
     rtol: float = 1e-8,
     max_iterations: int = 2000,
 ) -> SolveResult:
-    """Solve the PPE ``matrix @ x = rhs`` to relative residual ``rtol``, warm-started from ``x0``."""
+    """Solve ``matrix @ x = rhs`` to relative residual ``rtol``, warm-started from ``x0``."""
     if method not in SOLVERS:
         raise ValueError(f"unknown solver {method!r}; allowed: {', '.join(SOLVERS)}")
     n = rhs.shape[0]

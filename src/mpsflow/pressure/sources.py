@@ -54,12 +54,15 @@ class SourceTerm:
 SOURCE_TERMS: dict[str, SourceTerm] = {}
 
 
+DivergenceFunction = Callable[[SourceContext], np.ndarray]
+
+
 def register_source(
     name: str, reference: str, description: str
-) -> Callable[[Callable[[SourceContext], np.ndarray]], Callable[[SourceContext], np.ndarray]]:
+) -> Callable[[DivergenceFunction], DivergenceFunction]:
     """Decorator that adds a source term to :data:`SOURCE_TERMS` under ``name``."""
 
-    def decorate(func: Callable[[SourceContext], np.ndarray]) -> Callable[[SourceContext], np.ndarray]:
+    def decorate(func: DivergenceFunction) -> DivergenceFunction:
         if name in SOURCE_TERMS:
             raise ValueError(f"source term {name!r} registered twice")
         SOURCE_TERMS[name] = SourceTerm(name, description, reference, func)
