@@ -1,0 +1,392 @@
+"""PPE assembly, linear solvers and source terms (equations.md sections 2, 5, 7 and 9).
+
+Section 7: unknowns are the non-dummy, non-surface ("inner") particles; row i is
+    sum_j a_ij (p_i - p_j) + (alpha_c rho0/dt^2) p_i = b_i,
+a_ij = -2 V F_ij with F_ij = r W'(r)/(r^2 + eta^2) (SPH, section 5) or
+a_ij = 2d/(lambda n0) w_ij (MPS, section 3); surface neighbours (p_j = 0) add to
+the diagonal only; dummies take no part.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from conftest import L0, RHO0, disordered_points
+
+from mpsflow import operators as op
+from mpsflow.kernels import quadratic_alpha
+from mpsflow.neighbors import find_pairs
+from mpsflow.particles import DUMMY, FLUID, WALL
+from mpsflow.pressure import (
+    PRECONDITIONERS,
+    SOLVERS,
+    SOURCE_TERMS,
+    SourceContext,
+    assemble_ppe,
+    solve_ppe,
+    source_names,
+)
+from mpsflow.pressure.sources import register_source
+
+H = 1.3 * L0
+ETA = 0.1 * H
+DT = 1e-3
+ALPHA_C = 0.45e-9  # Pa^-1, section 10
+COMP = ALPHA_C * RHO0 / DT**2  # compressibility diagonal, 0.45 1/m^2
+
+
+def spec_a_sph(r, dim=2):
+    """a(r) = -2 V F(r), F = r W'(r)/(r^2 + eta^2), W' of section 4, V = l0^d (by hand)."""
+    alpha = {2: 2.0 / (math.pi * H * H), 3: 5.0 / (4.0 * math.pi * H**3)}[dim]
+    q = r / H
+    if q >= 2.0:
+        return 0.0
+    dw = alpha / H * (3.0 / 8.0 * q - 3.0 / 4.0)
+    return -2.0 * L0**dim * r * dw / (r * r + ETA * ETA)
+
+
+def assemble(pos, kind, surface, laplacian="sph", re_lap=4.0 * L0, comp=COMP, radius=None):
+    dim = pos.shape[1]
+    radius = radius or max(2 * H, re_lap) * 1.0001
+    indptr, indices = find_pairs(pos, radius)
+    n0_lap, lam = op.lattice_constants(L0, re_lap, dim)
+    return assemble_ppe(
+        pos, np.asarray(kind, dtype=np.int8), np.asarray(surface, dtype=bool), indptr, indices,
+        laplacian=laplacian, h=H, alpha=quadratic_alpha(H, dim), eta=ETA, volume=L0**dim,
+        re_lap=re_lap, n0_lap=n0_lap, lambda_lap=lam, compressibility_diagonal=comp,
+    )
+
+
+# A hand-checkable 2D configuration (units of l0):
+#   0 (0,0) fluid surface   1 (1,0) fluid   2 (2,0) fluid   3 (3,0) fluid   4 (4,0) fluid surface
+#   5 (2,1) dummy           6 (2,-1) wall
+HAND_POS = np.array([[0, 0], [1, 0], [2, 0], [3, 0], [4, 0], [2, 1], [2, -1]], float) * L0
+HAND_KIND = [FLUID, FLUID, FLUID, FLUID, FLUID, DUMMY, WALL]
+HAND_SURF = [True, False, False, False, True, False, False]
+
+
+def hand_matrix(a1, a2, as_, a5):
+    """Expected PPE matrix over unknowns (particles 1, 2, 3, 6), pair coefficients
+    a1 = a(l0), a2 = a(2 l0), as_ = a(sqrt2 l0), a5 = a(sqrt5 l0); a(3 l0) = 0."""
+    c = COMP
+    return np.array([
+        # 1: nbrs 0 (l0, surf), 2 (l0), 3 (2 l0), 6 (sqrt2); dummy 5 skipped
+        [2 * a1 + a2 + as_ + c, -a1, -a2, -as_],
+        # 2: nbrs 0, 4 (2 l0, surf), 1, 3, 6 (l0)
+        [-a1, 3 * a1 + 2 * a2 + c, -a1, -a1],
+        # 3: mirror of 1
+        [-a2, -a1, 2 * a1 + a2 + as_ + c, -as_],
+        # 6: nbrs 0, 4 (sqrt5, surf), 1, 3 (sqrt2), 2 (l0)
+        [-as_, -a1, -as_, a1 + 2 * as_ + 2 * a5 + c],
+    ])  # fmt: skip
+
+
+def test_hand_checked_sph_matrix():
+    # Every entry from the section 5/7 formulas evaluated by hand (1e-12 relative).
+    system = assemble(HAND_POS, HAND_KIND, HAND_SURF)
+    a = [spec_a_sph(f * L0) for f in (1.0, 2.0, math.sqrt(2), math.sqrt(5))]
+    assert spec_a_sph(3 * L0) == 0.0  # 3 l0 > 2h = 2.6 l0
+    expected = hand_matrix(*a)
+    np.testing.assert_array_equal(system.rows, [1, 2, 3, 6])
+    assert system.isolated == 0
+    got = system.matrix.toarray()
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+    # sanity of the hand values: a(l0) = -2 l0^2 * l0 W'(l0) / (l0^2 + eta^2) > 0
+    assert a[0] > a[2] > a[1] > a[3] > 0.0
+
+
+def test_hand_checked_mps_matrix():
+    # MPS Laplacian option with r_e = 2.1 l0: a_ij = 2d/(lambda n0) w_ij, w = r_e/r - 1;
+    # sqrt5 l0 = 2.236 l0 > r_e -> no coupling; n0 and lambda by hand (section 3).
+    re = 2.1 * L0
+    ws = 2.1 / math.sqrt(2) - 1
+    n0 = 4 * 1.1 + 4 * ws + 4 * 0.05
+    lam = (4 * 1.1 + 8 * ws + 16 * 0.05) / n0 * L0**2
+    cm = 2 * 2 / (lam * n0)
+    system = assemble(HAND_POS, HAND_KIND, HAND_SURF, laplacian="mps", re_lap=re)
+    expected = hand_matrix(cm * 1.1, cm * 0.05, cm * ws, 0.0)
+    got = system.matrix.toarray()
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+
+
+def test_unknown_laplacian_rejected():
+    with pytest.raises(ValueError):
+        assemble(HAND_POS, HAND_KIND, HAND_SURF, laplacian="fem")
+
+
+def test_all_surface_gives_empty_system():
+    system = assemble(HAND_POS, HAND_KIND, [True] * 7)
+    assert system.matrix.shape == (0, 0) and system.rows.shape == (0,) and system.isolated == 0
+
+
+def _disordered_tank(seed, jitter=0.3):
+    """Jittered 16 x 22 block: 2 dummy rows, 2 wall rows, fluid above; surface flags
+    from the PND test n < 0.97 n0 (dummies counted) plus ~5 % random extra flags."""
+    rng = np.random.default_rng(seed)
+    pos = disordered_points(rng, (16, 22), jitter)
+    row = np.rint(pos[:, 1] / L0)
+    kind = np.where(row < 2, DUMMY, np.where(row < 4, WALL, FLUID)).astype(np.int8)
+    indptr, indices = find_pairs(pos, 4.0 * L0)
+    re = 2.1 * L0
+    n = op.pnd(pos, kind, indptr, indices, re)
+    n0, _ = op.lattice_constants(L0, re, 2)
+    surface = (kind != DUMMY) & ((n < 0.97 * n0) | (rng.uniform(size=n.shape) < 0.05))
+    return pos, kind, surface
+
+
+def _surface_neighbour_rows(pos, kind, surface, rows, radius):
+    """Unknown indices whose particle has a surface (non-dummy) neighbour within radius."""
+    indptr, indices = find_pairs(pos, radius)
+    out = []
+    for r, i in enumerate(rows):
+        nb = indices[indptr[i] : indptr[i + 1]]
+        if np.any(surface[nb] & (kind[nb] != DUMMY)):
+            out.append(r)
+    return np.array(out, dtype=int)
+
+
+@pytest.mark.parametrize("laplacian", ["sph", "mps"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_matrix_is_symmetric_m_matrix(laplacian, seed):
+    # Section 7 properties on a disordered set with walls, dummies and surface
+    # flags: symmetric, off-diagonals <= 0, diagonally dominant by at least the
+    # compressibility term, positive definite; rows with no surface neighbour have
+    # row sum exactly alpha_c rho0/dt^2 (pure Laplacian plus diagonal).
+    pos, kind, surface = _disordered_tank(seed)
+    system = assemble(pos, kind, surface, laplacian=laplacian)
+    A = system.matrix
+    assert isinstance(A, sp.csr_matrix)
+    dense = A.toarray()
+    scale = np.abs(dense).max()
+    inner = (kind != DUMMY) & ~surface
+    np.testing.assert_array_equal(system.rows, np.flatnonzero(inner))
+    assert np.abs(dense - dense.T).max() <= 1e-12 * scale
+    off = dense - np.diag(np.diag(dense))
+    assert off.max() <= 0.0
+    assert np.count_nonzero(off) > 4 * dense.shape[0]  # genuinely coupled
+    margin = np.diag(dense) - np.abs(off).sum(axis=1)
+    assert np.all(margin >= COMP - 1e-10 * scale)
+    assert np.linalg.eigvalsh(dense).min() > 0.0
+    # CSR is canonical: sorted column indices, no duplicates (has_sorted_indices is set)
+    for r in range(A.shape[0]):
+        cols = A.indices[A.indptr[r] : A.indptr[r + 1]]
+        assert np.all(np.diff(cols) > 0)
+    radius = 2 * H if laplacian == "sph" else 4.0 * L0
+    touching = _surface_neighbour_rows(pos, kind, surface, system.rows, radius)
+    free = np.setdiff1d(np.arange(A.shape[0]), touching)
+    if system.isolated == 0:
+        np.testing.assert_allclose(dense[free].sum(axis=1), COMP, atol=1e-10 * scale)
+    assert np.all(margin[touching] > COMP)
+
+
+@pytest.mark.parametrize("laplacian", ["sph", "mps"])
+def test_matrix_applies_minus_laplacian(lattice2d, laplacian):
+    # Consistency between assemble_ppe and the operators of sections 3 and 5: for p
+    # extended by 0 on surface particles, (A p)_i = -<lap p>_i + c p_i on every
+    # unknown (top two rows flagged as surface).
+    lat = lattice2d
+    kind = lat.kind
+    surface = lat.depth_from_top() < 2
+    re = 4.0 * L0
+    system = assemble(lat.position, kind, surface, laplacian=laplacian, re_lap=re)
+    rng = np.random.default_rng(12)
+    p = np.zeros(lat.n)
+    p[system.rows] = rng.normal(size=system.rows.shape[0])
+    if laplacian == "sph":
+        lap = op.sph_laplacian(lat.position, p, kind, lat.indptr, lat.indices, H,
+                               quadratic_alpha(H, 2), ETA, L0**2)
+    else:
+        n0, lam = op.lattice_constants(L0, re, 2)
+        lap = op.mps_laplacian(lat.position, p[:, None], kind, lat.indptr, lat.indices, re,
+                               n0, lam)[:, 0]
+    got = system.matrix @ p[system.rows]
+    expected = -lap[system.rows] + COMP * p[system.rows]
+    np.testing.assert_allclose(got, expected, rtol=0,
+                               atol=1e-11 * np.abs(system.matrix.diagonal()).max())
+
+
+def test_isolated_cluster_diagonal_doubled():
+    # Section 7 safeguard (MPS-Basic): inner particles in a cluster with no surface
+    # neighbour get A_ii doubled and are counted in `isolated`; off-diagonals and
+    # grounded clusters (connected to a surface particle, even through a chain) are
+    # unchanged.
+    grounded = np.array([[0, 0], [1, 0], [2, 0], [3, 0]], float) * L0  # 0 is surface
+    floating = np.array([[20, 0], [21, 0], [22, 0]], float) * L0
+    pos = np.concatenate([grounded, floating])
+    kind = [FLUID] * 7
+    surface = [True, False, False, False, False, False, False]
+    system = assemble(pos, kind, surface)
+    assert system.isolated == 3
+    a1, a2 = spec_a_sph(L0), spec_a_sph(2 * L0)
+    c = COMP
+    expected = np.zeros((6, 6))
+    # grounded chain 1-2-3: particle 3 reaches the surface only through 1 and 2
+    expected[:3, :3] = [
+        [2 * a1 + a2 + c, -a1, -a2],
+        [-a1, 2 * a1 + a2 + c, -a1],
+        [-a2, -a1, a1 + a2 + c],
+    ]
+    # floating cluster 20-21-22: diagonals doubled
+    expected[3:, 3:] = [
+        [2 * (a1 + a2 + c), -a1, -a2],
+        [-a1, 2 * (2 * a1 + c), -a1],
+        [-a2, -a1, 2 * (a1 + a2 + c)],
+    ]
+    np.testing.assert_allclose(system.matrix.toarray(), expected, rtol=1e-12,
+                               atol=1e-12 * np.abs(expected).max())
+    # without the floating cluster nothing is isolated
+    assert assemble(grounded, kind[:4], surface[:4]).isolated == 0
+
+
+# ------------------------------------------------------------------ solvers
+
+
+@pytest.fixture(scope="module")
+def lattice_ppe(make_lattice):
+    """30 x 30 lattice PPE (SPH Laplacian, top row surface) and a manufactured solution."""
+    lat = make_lattice((30, 30), radius_l0=2.65)
+    surface = lat.depth_from_top() == 0
+    system = assemble(lat.position, lat.kind, surface, radius=2.65 * L0)
+    x, y = lat.position[system.rows].T
+    # hydrostatic pressure plus a smooth and a rough part (Pa)
+    x_exact = RHO0 * 9.81 * (0.29 - y) + 50.0 * np.sin(7 * x / 0.29) * np.cos(3 * y / 0.29)
+    x_exact += np.random.default_rng(13).normal(0.0, 1.0, x.shape)
+    return system, x_exact
+
+
+CASES = [("cg", "jacobi"), ("cg", "amg"), ("cg", "none"), ("bicgstab", "jacobi"),
+         ("bicgstab", "amg"), ("direct", "none")]
+
+
+@pytest.mark.parametrize("method, preconditioner", CASES)
+def test_solver_manufactured_solution(lattice_ppe, method, preconditioner):
+    # b = A x_exact; solving to rtol = 1e-10 must give ||x - x_exact||/||x_exact||
+    # < 1e-6 (kappa(A) ~ 1e3 here, so the bound kappa * rtol is ~1e-7).
+    system, x_exact = lattice_ppe
+    b = system.matrix @ x_exact
+    result = solve_ppe(system.matrix, b, method=method, preconditioner=preconditioner,
+                       rtol=1e-10, max_iterations=5000)
+    assert result.converged
+    assert result.iterations > 0
+    assert result.residual < 1e-9
+    err = np.linalg.norm(result.x - x_exact) / np.linalg.norm(x_exact)
+    assert err < 1e-6
+    # warm start from the exact solution: nothing (or one iteration) left to do
+    warm = solve_ppe(system.matrix, b, x_exact.copy(), method=method,
+                     preconditioner=preconditioner, rtol=1e-10)
+    assert warm.iterations <= 1
+    assert np.linalg.norm(warm.x - x_exact) / np.linalg.norm(x_exact) < 1e-9
+
+
+def test_amg_needs_fewer_iterations_than_jacobi(lattice_ppe):
+    # Multigrid's iteration count is nearly grid-independent (solvers.py docstring);
+    # on a 30 x 30 Laplacian it must beat Jacobi-CG clearly.
+    system, x_exact = lattice_ppe
+    b = system.matrix @ x_exact
+    jac = solve_ppe(system.matrix, b, method="cg", preconditioner="jacobi", rtol=1e-10)
+    amg = solve_ppe(system.matrix, b, method="cg", preconditioner="amg", rtol=1e-10)
+    assert amg.iterations < 0.5 * jac.iterations
+
+
+def test_solver_zero_rhs_and_bad_names(lattice_ppe):
+    system, _ = lattice_ppe
+    m = system.matrix.shape[0]
+    result = solve_ppe(system.matrix, np.zeros(m))
+    assert result.iterations == 0 and result.converged and np.all(result.x == 0.0)
+    assert set(SOLVERS) == {"cg", "bicgstab", "direct"}
+    assert set(PRECONDITIONERS) == {"jacobi", "amg", "none"}
+    with pytest.raises(ValueError):
+        solve_ppe(system.matrix, np.ones(m), method="gmres")
+    with pytest.raises(ValueError):
+        solve_ppe(system.matrix, np.ones(m), preconditioner="ilu")
+
+
+def test_hydrostatic_column_solution_positive():
+    # Physics sanity: a lattice column at rest, top row surface, source = the
+    # hydrostatic load b_i = rho0 g (constant): the solution is positive and increases
+    # monotonically with depth along the centre line (M-matrix => A^-1 >= 0).
+    lat_pos = np.stack(np.meshgrid(np.arange(12.0), np.arange(25.0), indexing="ij"), -1)
+    pos = lat_pos.reshape(-1, 2) * L0
+    surface = pos[:, 1] > 23.5 * L0
+    system = assemble(pos, [FLUID] * pos.shape[0], surface)
+    result = solve_ppe(system.matrix, np.full(system.rows.shape[0], RHO0 * 9.81),
+                       method="direct")
+    assert np.all(result.x > 0.0)
+    centre = pos[system.rows, 0] == 6 * L0
+    y = pos[system.rows][centre, 1]
+    p = result.x[centre][np.argsort(y)]
+    assert np.all(np.diff(p) < 0.0)  # higher up -> lower pressure
+
+
+# ------------------------------------------------------------------ sources
+
+
+@pytest.fixture(scope="module")
+def source_context():
+    """A 20 x 14 block: 2 dummy rows, 2 wall rows (u = 0), fluid with random u."""
+    rng = np.random.default_rng(14)
+    pos = disordered_points(rng, (20, 14), 0.1)
+    row = np.rint(pos[:, 1] / L0)
+    kind = np.where(row < 2, DUMMY, np.where(row < 4, WALL, FLUID)).astype(np.int8)
+    vel = rng.normal(0.0, 0.1, pos.shape)
+    vel[kind != FLUID] = 0.0
+    indptr, indices = find_pairs(pos, 2.7 * L0)
+    alpha = quadratic_alpha(H, 2)
+    mass = RHO0 * L0**2
+    rho = op.sph_density(pos, kind, indptr, indices, H, alpha, mass)
+    rho[kind == DUMMY] = RHO0  # as the integrator does
+    re = 2.1 * L0
+    n = op.pnd(pos, kind, indptr, indices, re)
+    n0, _ = op.lattice_constants(L0, re, 2)
+    return SourceContext(pos, vel, kind, rho, n, indptr, indices, DT, n0, H, alpha, mass, 0.2)
+
+
+def test_source_registry():
+    assert source_names() == sorted(SOURCE_TERMS)
+    assert {"bdaf", "ddaf", "sdaf", "pnd"} <= set(SOURCE_TERMS)
+    for name, term in SOURCE_TERMS.items():
+        assert term.name == name and term.reference and term.description
+    with pytest.raises(ValueError):
+        register_source("bdaf", "x", "y")(lambda ctx: ctx.pnd)
+
+
+@pytest.mark.parametrize("name", sorted(SOURCE_TERMS))
+def test_every_source_finite_with_zero_dummies(source_context, name):
+    ctx = source_context
+    out = SOURCE_TERMS[name].divergence(ctx)
+    assert out.shape == (ctx.position.shape[0],)
+    assert np.all(np.isfinite(out))
+    assert np.all(out[ctx.kind == DUMMY] == 0.0)
+    assert np.any(out[ctx.kind == FLUID] != 0.0)
+
+
+def test_pnd_source_formula(source_context):
+    # Section 9 / sources.py: D_i = -gamma (n_i - n0)/(n0 dt), so that
+    # b = -(rho0/dt) D = gamma rho0 (n - n0)/(n0 dt^2) (Koshizuka & Oka 1996).
+    ctx = source_context
+    out = SOURCE_TERMS["pnd"].divergence(ctx)
+    live = ctx.kind != DUMMY
+    expected = -0.2 * (ctx.pnd - ctx.n0) / (ctx.n0 * DT)
+    np.testing.assert_allclose(out[live], expected[live], rtol=1e-12)
+    # compressed (n > n0) -> negative divergence -> positive b
+    assert np.all(np.sign(out[live]) == -np.sign(ctx.pnd[live] - ctx.n0))
+
+
+@pytest.mark.parametrize("name, formula", [("bdaf", op.BDAF), ("ddaf", op.DDAF),
+                                           ("sdaf", op.SDAF)])
+def test_divergence_sources_dispatch(source_context, name, formula):
+    # Each divergence source is exactly the operator of section 6 it is named after.
+    ctx = source_context
+    out = SOURCE_TERMS[name].divergence(ctx)
+    ref = op.divergence(ctx.position, ctx.velocity, ctx.kind, ctx.density, ctx.indptr,
+                        ctx.indices, ctx.h, ctx.alpha, ctx.mass, formula)
+    np.testing.assert_array_equal(out, ref)
+    # and they differ from each other on this set (so the dispatch test has teeth)
+    others = [f for f in (op.BDAF, op.DDAF, op.SDAF) if f != formula]
+    for f in others:
+        alt = op.divergence(ctx.position, ctx.velocity, ctx.kind, ctx.density, ctx.indptr,
+                            ctx.indices, ctx.h, ctx.alpha, ctx.mass, f)
+        assert np.abs(alt - ref).max() > 1e-6 * np.abs(ref).max()
