@@ -25,6 +25,8 @@ from .pressure.sources import source_names
 
 #: Fewest particles a fluid block may have across its thinnest side.
 MIN_PARTICLES_ACROSS: int = 3
+#: Most fluid particles a case may create (a guard against a mistyped spacing).
+MAX_FLUID_PARTICLES: int = 50_000_000
 
 
 class ConfigError(ValueError):
@@ -224,7 +226,14 @@ class CaseConfig(_Model):
         return self
 
     def check_spacing(self, l0: float) -> None:
-        """Raise ConfigError if spacing ``l0`` resolves a fluid block by too few particles."""
+        """Raise ConfigError if spacing ``l0`` gives too few particles across or too many in all."""
+        volume = sum(float(np.prod(np.subtract(f.upper, f.lower))) for f in self.fluid)
+        if volume / l0**self.dimension > MAX_FLUID_PARTICLES:
+            raise ConfigError(
+                f"particles.spacing = {l0:g}: would create about "
+                f"{volume / l0**self.dimension:.3g} fluid particles; allowed: at most "
+                f"{MAX_FLUID_PARTICLES:,} (spacing >= "
+                f"{(volume / MAX_FLUID_PARTICLES) ** (1 / self.dimension):.3g} m)")
         for i, f in enumerate(self.fluid):
             thinnest = min(hi - lo for lo, hi in zip(f.lower, f.upper, strict=True))
             if thinnest / l0 < MIN_PARTICLES_ACROSS - 0.5:

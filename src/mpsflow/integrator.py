@@ -173,6 +173,8 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
                 scheme.re_lap, scheme.n0_lap, scheme.lambda_lap)
         velocity = state.velocity + dt * acc
         position = state.position + dt * velocity
+    with timer.phase("neighbours"):
+        rebuilt = nlist.update(position) or rebuilt
     collisions = 0
     if scheme.collision:
         with timer.phase("collision"):

@@ -133,10 +133,45 @@ def _cell_offsets(dim: int) -> np.ndarray:
     return np.stack([g.ravel() for g in grids], axis=1).astype(np.int64)
 
 
-def find_pairs(position: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+#: Most cells per particle of the cell grid; coarser cells are used beyond it.
+MAX_CELLS_PER_PARTICLE: int = 8
+
+
+def _grid(position: np.ndarray, radius: float, bounds: tuple[np.ndarray, np.ndarray] | None
+          ) -> tuple[np.ndarray, float, np.ndarray]:
+    """Lower corner, cell edge and cell counts of the search grid.
+
+    The grid spans ``bounds`` (or the particles' bounding box); particles outside
+    it fall into the boundary cells, which keeps the search exact (only slower
+    for those particles). The cell edge is at least ``radius`` and grows so that
+    the grid never has more than MAX_CELLS_PER_PARTICLE cells per particle: one
+    stray particle far away cannot make the grid huge.
+    """
+    n, dim = position.shape
+    if bounds is None:
+        lower, upper = position.min(axis=0), position.max(axis=0)
+    else:
+        lower = np.maximum(np.asarray(bounds[0], float), position.min(axis=0))
+        upper = np.minimum(np.asarray(bounds[1], float), position.max(axis=0))
+        upper = np.maximum(upper, lower)
+    extent = upper - lower
+    cell = radius
+    budget = MAX_CELLS_PER_PARTICLE * n + 64
+    while np.prod(np.floor(extent / cell) + 1.0) > budget:
+        cell *= 1.5
+    shape = (np.floor(extent / cell) + 1.0).astype(np.int64)
+    return lower, float(cell), shape
+
+
+def find_pairs(position: np.ndarray, radius: float,
+               bounds: tuple[np.ndarray, np.ndarray] | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
     """Return the CSR neighbour list (indptr, indices) of all pairs i != j with r_ij < radius.
 
-    Rows are sorted by neighbour index. ``indptr`` has N + 1 entries.
+    Rows are sorted by neighbour index; ``indptr`` has N + 1 entries. ``bounds``
+    (lower, upper) optionally limits the cell grid to the region where the
+    particles are expected (the simulation domain). Raises ValueError for
+    non-finite positions.
     """
     if radius <= 0.0:
         raise ValueError(f"neighbour radius must be positive, got {radius}")
@@ -144,20 +179,21 @@ def find_pairs(position: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndar
     n, dim = position.shape
     if n == 0:
         return np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    lower = position.min(axis=0)
-    extent = position.max(axis=0) - lower
-    shape = (np.floor(extent / radius).astype(np.int64) + 1).astype(np.int64)
-    _, cell_start, cell_particles = _bin_particles(position, lower, radius, shape)
+    if not np.isfinite(position).all():
+        bad = np.flatnonzero(~np.isfinite(position).all(axis=1))
+        raise ValueError(f"non-finite positions of {bad.size} particles (first index {bad[0]})")
+    lower, cell, shape = _grid(position, radius, bounds)
+    _, cell_start, cell_particles = _bin_particles(position, lower, cell, shape)
     offsets = _cell_offsets(dim)
     r2max = radius * radius
     counts = _count_pairs(
-        position, lower, radius, shape, offsets, cell_start, cell_particles, r2max
+        position, lower, cell, shape, offsets, cell_start, cell_particles, r2max
     )
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(counts, out=indptr[1:])
     indices = np.empty(indptr[-1], dtype=np.int64)
     _fill_pairs(
-        position, lower, radius, shape, offsets, cell_start, cell_particles, r2max, indptr, indices
+        position, lower, cell, shape, offsets, cell_start, cell_particles, r2max, indptr, indices
     )
     return indptr, indices
 
@@ -193,15 +229,17 @@ class NeighborList:
     indptr: np.ndarray
     indices: np.ndarray
     reference: np.ndarray
+    bounds: tuple[np.ndarray, np.ndarray] | None = None
     builds: int = 1
 
     @classmethod
-    def build(cls, position: np.ndarray, radius: float, skin: float) -> NeighborList:
-        """Search all pairs closer than ``radius + skin``."""
+    def build(cls, position: np.ndarray, radius: float, skin: float,
+              bounds: tuple[np.ndarray, np.ndarray] | None = None) -> NeighborList:
+        """Search all pairs closer than ``radius + skin`` (grid limited to ``bounds``)."""
         if skin < 0.0:
             raise ValueError(f"neighbour skin must be >= 0, got {skin}")
-        indptr, indices = find_pairs(position, radius + skin)
-        return cls(radius, skin, indptr, indices, position.copy())
+        indptr, indices = find_pairs(position, radius + skin, bounds)
+        return cls(radius, skin, indptr, indices, position.copy(), bounds)
 
     def is_valid_for(self, position: np.ndarray) -> bool:
         """True when no particle moved more than skin/2 since the build (same particle set)."""
@@ -216,7 +254,7 @@ class NeighborList:
         """Rebuild the list if ``position`` is outside its validity; return True if rebuilt."""
         if self.is_valid_for(position):
             return False
-        self.indptr, self.indices = find_pairs(position, self.radius + self.skin)
+        self.indptr, self.indices = find_pairs(position, self.radius + self.skin, self.bounds)
         self.reference = position.copy()
         self.builds += 1
         return True

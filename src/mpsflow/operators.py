@@ -148,7 +148,12 @@ def divergence(position, velocity, kind, density, indptr, indices, h, alpha, mas
 
 @njit(cache=True, inline="always")
 def sph_laplacian_weight(r, h, alpha, eta):
-    """Pair weight -2 F_ij = -2 r W'(r) / (r^2 + eta^2) >= 0 of the SPH Laplacian (section 5)."""
+    """Pair weight -2 F_ij = -2 r W'(r) / (r^2 + eta^2) >= 0 of the SPH Laplacian (section 5).
+
+    Coincident particles (r = 0) get weight 0 (their F_ij is undefined when eta = 0).
+    """
+    if r == 0.0:
+        return 0.0
     return -2.0 * r * quadratic_dw(r, h, alpha) / (r * r + eta * eta)
 
 
@@ -299,7 +304,8 @@ def collision(position, velocity, kind, indptr, indices, distance, restitution, 
     position is shifted by the velocity change times dt. All pairs see the
     velocities from before the collision step, so the result does not depend
     on the particle order. Updates ``position`` and ``velocity`` in place and
-    returns the number of colliding pairs.
+    returns the number of contacts (fluid particle, neighbour): a fluid-fluid pair
+    counts twice, a fluid-wall pair once.
     """
     n, d = position.shape
     du = np.zeros((n, d))

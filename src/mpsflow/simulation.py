@@ -138,8 +138,10 @@ class Simulation:
         self.step_count = 0
         self.lost = 0
         self.timer = PhaseTimer()
+        margin = self.scheme.radius + self.scheme.skin
         self.nlist = NeighborList.build(self.state.position, self.scheme.radius,
-                                        self.scheme.skin)
+                                        self.scheme.skin,
+                                        (self.domain_lower - margin, self.domain_upper + margin))
         self.initial_counts = {
             "fluid": self.state.count(FLUID), "wall": self.state.count(WALL),
             "dummy": self.state.count(DUMMY),

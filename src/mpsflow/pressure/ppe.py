@@ -85,7 +85,7 @@ def _fill_rows(position, kind, unknown, rows, indptr, indices, laplacian, h, alp
                 dx = position[j, k] - position[i, k]
                 r2 += dx * dx
             a = _pair_coefficient(np.sqrt(r2), laplacian, h, alpha, eta, volume, re, c_mps)
-            if a <= 0.0:
+            if not a > 0.0:  # same test as the count pass, NaN included
                 continue
             diag += a
             uj = unknown[j]
@@ -167,5 +167,5 @@ def assemble_ppe(
         isolated = int(floating.sum())
         if isolated:
             diag_index = np.flatnonzero(np.repeat(np.arange(m), counts) == cols)
-            vals[diag_index[floating]] *= 2.0
+            matrix.data[diag_index[floating]] *= 2.0
     return PPESystem(matrix, rows, isolated)
