@@ -1,0 +1,88 @@
+"""Configuration parsing: defaults, overrides, and one-line rejections (hypothesis)."""
+
+from __future__ import annotations
+
+import tomllib
+
+import pytest
+import tomli_w
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mpsflow.cases import CASES, case_config
+from mpsflow.config import (
+    CaseConfig,
+    ConfigError,
+    apply_overrides,
+    parse_override,
+    to_dict,
+    validate_config,
+)
+from mpsflow.simulation import Simulation, spacing_for_count
+
+
+def base() -> dict:
+    return CASES["dam-break"].defaults()
+
+
+def test_builtin_cases_validate_and_round_trip_through_toml() -> None:
+    for name in CASES:
+        config = case_config(name)
+        text = tomli_w.dumps(to_dict(config))
+        assert validate_config(tomllib.loads(text)) == config
+
+
+def test_override_parsing() -> None:
+    assert parse_override("time.end_time=0.5") == (["time", "end_time"], 0.5)
+    assert parse_override("numerics.source=ddaf") == (["numerics", "source"], "ddaf")
+    assert parse_override("fluid.0.upper=[0.5, 0.1]") == (["fluid", "0", "upper"], [0.5, 0.1])
+    data = apply_overrides(base(), ["fluid.0.upper=[0.5, 0.1]", "particles.target_count=3000"])
+    assert data["fluid"][0]["upper"] == [0.5, 0.1]
+    assert data["particles"] == {"target_count": 3000}
+    with pytest.raises(ConfigError):
+        parse_override("no-equals-sign")
+
+
+def test_target_count_gives_the_closest_spacing() -> None:
+    config = validate_config(apply_overrides(base(), ["particles.target_count=3000"]))
+    l0 = spacing_for_count(config, 3000)
+    sim = Simulation(config)
+    assert sim.spacing == l0
+    assert abs(sim.state.n - 3000) / 3000 < 0.03
+    assert sim.config.particles.spacing == l0  # the resolved configuration records it
+
+
+FIELDS = {
+    "particles.spacing": st.one_of(st.floats(-1.0, 0.0), st.floats(0.004, 0.2)),
+    "numerics.source": st.sampled_from(["bdaf", "ddaf", "sdaf", "pnd", "SDAF", "foo", ""]),
+    "numerics.smoothing_length": st.floats(-1.0, 4.0),
+    "numerics.surface_threshold": st.floats(-0.5, 1.5),
+    "time.end_time": st.one_of(st.floats(-1.0, 2.0), st.text(max_size=4)),
+    "time.courant": st.floats(-0.5, 1.5),
+    "tank.wall_layers": st.integers(-2, 8),
+    "fluid.0.upper": st.lists(st.floats(-0.5, 2.0), min_size=1, max_size=4),
+    "probes.0.position": st.lists(st.floats(-2.0, 3.0), min_size=2, max_size=2),
+    "solver.method": st.sampled_from(["cg", "bicgstab", "direct", "gmres"]),
+    "physics.density": st.one_of(st.floats(-10.0, 2000.0), st.booleans()),
+    "numerics.unknown_key": st.integers(),
+    "bogus": st.integers(),
+}
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.dictionaries(st.sampled_from(sorted(FIELDS)), st.none(), min_size=1, max_size=4)
+       .flatmap(lambda keys: st.fixed_dictionaries({k: FIELDS[k] for k in keys})))
+def test_every_config_is_accepted_or_rejected_in_one_line(overrides: dict) -> None:
+    try:
+        config = validate_config(apply_overrides(base(), overrides))
+    except ConfigError as exc:
+        message = str(exc)
+        assert message and "\n" not in message
+        assert "Traceback" not in message
+        named = [k for k in overrides if k.split(".")[0] in message or k in message]
+        assert named or "particles.spacing" in message or "fluid" in message, message
+        return
+    assert isinstance(config, CaseConfig)
+    # an accepted configuration builds particles
+    sim = Simulation(config)
+    assert sim.state.count(0) > 0
