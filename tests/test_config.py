@@ -86,3 +86,13 @@ def test_every_config_is_accepted_or_rejected_in_one_line(overrides: dict) -> No
     # an accepted configuration builds particles
     sim = Simulation(config)
     assert sim.state.count(0) > 0
+
+
+def test_user_guide_documents_every_option() -> None:
+    from pathlib import Path
+
+    from mpsflow.config import option_reference
+
+    guide = (Path(__file__).parents[1] / "docs" / "user-guide.md").read_text()
+    missing = [key for key, _, _ in option_reference() if f"`{key}`" not in guide]
+    assert not missing, f"options missing from docs/user-guide.md: {missing}"

@@ -405,3 +405,19 @@ def _drop_none(obj: Any) -> Any:
     if isinstance(obj, list):
         return [_drop_none(v) for v in obj]
     return obj
+
+
+def option_reference(model: type[BaseModel] = CaseConfig, prefix: str = ""
+                     ) -> list[tuple[str, Any, str]]:
+    """Every configuration key (dotted, ``[]`` for list items) with its default and description."""
+    rows: list[tuple[str, Any, str]] = []
+    for name, field in model.model_fields.items():
+        inner = _unwrap(field.annotation)
+        key = prefix + name
+        if isinstance(inner, type) and issubclass(inner, BaseModel):
+            is_list = "list[" in str(field.annotation)
+            rows += option_reference(inner, key + ("[]." if is_list else "."))
+        else:
+            default = None if field.is_required() else field.default
+            rows.append((key, default, field.description or ""))
+    return rows

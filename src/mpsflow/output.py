@@ -46,8 +46,8 @@ class ResultsWriter:
                               "folder or pass --overwrite")
         (out / "frames").mkdir(parents=True, exist_ok=True)
         io.write_toml(out / "config.toml", to_dict(sim.config))
-        self.next_frame = sim.time
-        self._maybe_frame(sim)
+        self._write_frame(sim)
+        self.next_frame = sim.time + sim.config.output.frame_interval
 
     def after_step(self, sim: Simulation, info: StepInfo) -> None:
         """Write a frame (and refresh the probe CSV) when a frame time has been reached."""
