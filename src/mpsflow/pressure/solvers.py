@@ -14,8 +14,24 @@ import numpy as np
 import pyamg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from threadpoolctl import threadpool_limits
 
 SOLVERS: tuple[str, ...] = ("cg", "bicgstab", "direct")
+_blas_limited = False
+
+
+def limit_blas_threads() -> None:
+    """Run BLAS single-threaded (once per process).
+
+    The Krylov solvers call BLAS only for vector operations, which gain nothing
+    from threads at PPE sizes; idle OpenBLAS threads spin and steal the cores
+    from numba's parallel operator loops (measured: 2-thread step at 20k particles
+    141 ms with threaded BLAS, 88 ms without).
+    """
+    global _blas_limited
+    if not _blas_limited:
+        threadpool_limits(1, user_api="blas")
+        _blas_limited = True
 PRECONDITIONERS: tuple[str, ...] = ("jacobi", "amg", "none")
 
 
@@ -54,6 +70,7 @@ def solve_ppe(
     """Solve ``matrix @ x = rhs`` to relative residual ``rtol``, warm-started from ``x0``."""
     if method not in SOLVERS:
         raise ValueError(f"unknown solver {method!r}; allowed: {', '.join(SOLVERS)}")
+    limit_blas_threads()
     n = rhs.shape[0]
     norm_b = float(np.linalg.norm(rhs))
     if n == 0 or norm_b == 0.0:
