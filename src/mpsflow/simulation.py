@@ -109,22 +109,31 @@ def make_scheme(config: CaseConfig, l0: float) -> Scheme:
     )
 
 
+def resolve_config(config: CaseConfig) -> CaseConfig:
+    """The configuration with every derived default made explicit (spacing, dt_max).
+
+    Running the resolved configuration reproduces the run exactly.
+    """
+    if config.particles.spacing is not None:
+        l0 = config.particles.spacing
+    else:
+        l0 = spacing_for_count(config, config.particles.target_count or 0)
+        config.check_spacing(l0)
+    data = to_dict(config)
+    data["particles"] = {"spacing": l0}
+    if config.time.dt_max is None:
+        data["time"]["dt_max"] = DT_MAX_PER_SPACING * l0
+    return validate_config(data)
+
+
 class Simulation:
     """A configured case: particles, scheme, probes, clock and the step loop."""
 
     def __init__(self, config: CaseConfig) -> None:
-        if config.particles.spacing is not None:
-            l0 = config.particles.spacing
-        else:
-            l0 = spacing_for_count(config, config.particles.target_count or 0)
-            config.check_spacing(l0)
-        data = to_dict(config)
-        data["particles"] = {"spacing": l0}
-        if config.time.dt_max is None:
-            data["time"]["dt_max"] = DT_MAX_PER_SPACING * l0
-        #: The fully resolved configuration (explicit spacing and dt_max): rerunning it
-        #: reproduces this run.
-        self.config: CaseConfig = validate_config(data)
+        #: The fully resolved configuration (explicit spacing and dt_max).
+        self.config: CaseConfig = resolve_config(config)
+        l0 = self.config.particles.spacing
+        assert l0 is not None
         self.spacing = l0
         self.scheme = make_scheme(self.config, l0)
         self.state = build_geometry(self.config, l0)

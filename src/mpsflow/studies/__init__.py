@@ -1,0 +1,58 @@
+"""Studies: sets of runs plus the figures and tables made from them.
+
+``STUDIES`` maps a study name to a :class:`Study`; :func:`run_study` runs the
+unfinished runs of a study in parallel (see :mod:`.runner`) and then its
+analysis, which writes PNG figures and Markdown/CSV tables into the study folder.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import hydrostatic
+from .runner import ProgressHook, RunSpec, run_all
+
+
+@dataclass(frozen=True)
+class Study:
+    """A named set of runs and the analysis of their results."""
+
+    name: str
+    description: str
+    specs: Callable[[bool], list[RunSpec]]
+    analyze: Callable[[dict[str, Path], Path, bool], list[Path]]
+
+
+STUDIES: dict[str, Study] = {
+    "hydrostatic-formulas": Study(
+        "hydrostatic-formulas",
+        "pnd/bdaf/ddaf/sdaf at l0 = 6 mm: div and p at P, field snapshots, table (Figs 2-4)",
+        hydrostatic.formulas_specs, hydrostatic.analyze_formulas),
+    "hydrostatic-resolution": Study(
+        "hydrostatic-resolution",
+        "1132 to 16000 particles per formula: average error at P, fields (Figs 5-6)",
+        hydrostatic.resolution_specs, hydrostatic.analyze_resolution),
+    "hydrostatic-sensitivity": Study(
+        "hydrostatic-sensitivity",
+        "formulas under density models, kernel widths, dt_max, SDAF + SPH gradient",
+        hydrostatic.sensitivity_specs, hydrostatic.analyze_sensitivity),
+}
+
+
+def run_study(name: str, out_dir: str | Path, reduced: bool = False, workers: int | None = None,
+              progress: ProgressHook | None = None) -> list[Path]:
+    """Run (or resume) study ``name`` into ``out_dir`` and write its figures and tables."""
+    if name not in STUDIES:
+        from ..config import ConfigError
+
+        raise ConfigError(f"unknown study {name!r}; allowed: {', '.join(STUDIES)}")
+    study = STUDIES[name]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    folders = run_all(study.specs(reduced), out, workers=workers, progress=progress)
+    return study.analyze(folders, out, reduced)
+
+
+__all__ = ["STUDIES", "Study", "RunSpec", "run_all", "run_study"]

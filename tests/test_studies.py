@@ -1,0 +1,80 @@
+"""Reduced (coarse, short) versions of the hydrostatic studies: files, bounds, resume."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+from mpsflow.io import read_csv
+from mpsflow.studies import STUDIES, run_study
+from mpsflow.studies.runner import run_all
+
+#: Bounds on the average pressure error at P (time mean of |p - exact| / exact, t > 0.2 s)
+#: in the reduced studies (l0 = 30 mm, 0.3 s). Measured: bdaf 2.5 %, ddaf 1.9 %, sdaf 3.1 %;
+#: pnd 92 %, because the PND source's noise grows like 1/dt^2 and dt_max = 0.01 s/m x l0
+#: (equations.md section 16) makes its pressure swing by more than its mean.
+AVERAGE_ERROR_BOUND_PCT = {"bdaf": 5.0, "ddaf": 5.0, "sdaf": 6.0, "pnd": 150.0}
+
+
+def check_png(path: Path) -> None:
+    assert path.exists() and path.stat().st_size > 10_000, path
+    with Image.open(path) as image:
+        assert image.width > 300 and image.height > 200
+
+
+@pytest.fixture(scope="module")
+def formulas(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[Path]]:
+    out = tmp_path_factory.mktemp("formulas")
+    return out, run_study("hydrostatic-formulas", out, reduced=True, workers=2)
+
+
+def test_formulas_study_writes_figures_and_table(formulas: tuple[Path, list[Path]]) -> None:
+    out, files = formulas
+    for name in ("fig2_divergence_at_P.png", "fig3_pressure_at_P.png",
+                 "fig4_pressure_fields.png"):
+        check_png(out / name)
+    table = read_csv(out / "table_formulas.csv")
+    assert sorted(table["run"]) == ["bdaf", "ddaf", "pnd", "sdaf"]
+    for run, err, lost in zip(table["run"], table["average_error_pct"], table["lost"],
+                              strict=True):
+        assert err < AVERAGE_ERROR_BOUND_PCT[run], (run, err)
+        assert lost == 0
+    for spec in STUDIES["hydrostatic-formulas"].specs(True):
+        assert (out / "runs" / spec.label / "summary.json").exists()
+
+
+def test_rerun_skips_finished_runs_and_resumes_unfinished(
+        formulas: tuple[Path, list[Path]]) -> None:
+    out, _ = formulas
+    specs = STUDIES["hydrostatic-formulas"].specs(True)
+    stamps = {s.label: (out / "runs" / s.label / "summary.json").stat().st_mtime_ns
+              for s in specs}
+    (out / "runs" / "ddaf" / "summary.json").unlink()  # as if interrupted mid-run
+    reports: list[tuple[int, int, str]] = []
+    run_all(specs, out, workers=1, progress=lambda d, t, label: reports.append((d, t, label)))
+    assert reports[0] == (3, 4, "")  # three finished runs were recognised
+    assert [r[2] for r in reports[1:]] == ["ddaf"]  # only the unfinished one ran
+    for s in specs:
+        now = (out / "runs" / s.label / "summary.json").stat().st_mtime_ns
+        assert (now == stamps[s.label]) == (s.label != "ddaf")
+
+
+def test_resolution_study(tmp_path: Path) -> None:
+    run_study("hydrostatic-resolution", tmp_path, reduced=True, workers=2)
+    check_png(tmp_path / "fig5_error_vs_particles.png")
+    check_png(tmp_path / "fig6_fields_by_resolution.png")
+    table = read_csv(tmp_path / "table_resolution.csv")
+    assert len(table["run"]) == 8
+    for run, err in zip(table["run"], table["average_error_pct"], strict=True):
+        assert err < AVERAGE_ERROR_BOUND_PCT[run.split("-")[0]] * 2.5, (run, err)
+
+
+def test_sensitivity_study(tmp_path: Path) -> None:
+    run_study("hydrostatic-sensitivity", tmp_path, reduced=True, workers=2)
+    ranking = (tmp_path / "ranking_sensitivity.md").read_text()
+    for variant in ("default", "density-constant", "density-pnd", "h1.6", "dt-x0.5", "dt-x4"):
+        assert f"| {variant} |" in ranking
+    table = read_csv(tmp_path / "table_sensitivity.csv")
+    assert "sdaf+sphgrad-default" in list(table["run"])
