@@ -78,3 +78,23 @@ def test_sensitivity_study(tmp_path: Path) -> None:
         assert f"| {variant} |" in ranking
     table = read_csv(tmp_path / "table_sensitivity.csv")
     assert "sdaf+sphgrad-default" in list(table["run"])
+
+
+def test_shipped_experiment_matches_shared_data() -> None:
+    shared = Path(__file__).parents[1].parent / "shared" / "data"
+    shipped = Path(__file__).parents[1] / "src" / "mpsflow" / "data"
+    name = "martin_moyce_1952_surge_front.csv"
+    if not (shared / name).exists():
+        pytest.skip("no shared/ beside this checkout")
+    assert (shipped / name).read_text() == (shared / name).read_text()
+
+
+def test_martin_moyce_front_within_15_percent(tmp_path: Path) -> None:
+    run_study("martin-moyce", tmp_path, reduced=True, workers=2)
+    check_png(tmp_path / "martin_moyce_front.png")
+    table = read_csv(tmp_path / "table_martin_moyce.csv")
+    assert len(table["run"]) == 8
+    for run, dev, used in zip(table["run"], table["rms_deviation_to_t2_pct"],
+                              table["points_to_t2"], strict=True):
+        assert used >= 3, run  # the comparison covers the experiment's points up to t* = 2
+        assert dev < 15.0, (run, dev)

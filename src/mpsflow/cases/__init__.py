@@ -19,6 +19,7 @@ from ..config import CaseConfig, ConfigError, apply_overrides, validate_config
 from ..simulation import Simulation
 from .dam_break import dam_break_config
 from .hydrostatic import hydrostatic_config
+from .martin_moyce import martin_moyce_config
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,11 @@ CASES: dict[str, CaseInfo] = {
         "dam-break",
         "Hu & Kashiwagi dam break: 0.68 m x 0.12 m column, 1.18 m tank; pressure at A (Figs 8-10)",
         dam_break_config,
+    ),
+    "martin-moyce": CaseInfo(
+        "martin-moyce",
+        "Martin & Moyce / Koshizuka & Oka column collapse: L x 2L column, L = 0.146 m, 4L tank",
+        martin_moyce_config,
     ),
 }
 

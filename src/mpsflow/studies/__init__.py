@@ -11,7 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import hydrostatic
+from . import dam_break, hydrostatic
 from .runner import ProgressHook, RunSpec, run_all
 
 
@@ -38,6 +38,10 @@ STUDIES: dict[str, Study] = {
         "hydrostatic-sensitivity",
         "formulas under density models, kernel widths, dt_max, SDAF + SPH gradient",
         hydrostatic.sensitivity_specs, hydrostatic.analyze_sensitivity),
+    "martin-moyce": Study(
+        "martin-moyce",
+        "column collapse front against Martin & Moyce (1952), per formula and resolution",
+        dam_break.martin_moyce_specs, dam_break.analyze_martin_moyce),
 }
 
 
