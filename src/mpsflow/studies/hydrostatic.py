@@ -220,19 +220,23 @@ def _plt():
 
 def plot_series(folders: dict[str, Path], column: str, ylabel: str, out: Path,
                 exact: float | None = None) -> Path:
-    """Time series of one probe column, one line per run (paper Figs 2, 3)."""
+    """Time series of one probe column, one panel per run, shared time axis (paper Figs 2, 3).
+
+    Separate panels keep a noisy run (the pnd source) from flattening the others.
+    """
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for label, run_dir in folders.items():
+    fig, axes = plt.subplots(len(folders), 1, figsize=(7, 1.6 * len(folders) + 0.8),
+                             sharex=True, squeeze=False)
+    for ax, (label, run_dir) in zip(axes[:, 0], folders.items(), strict=True):
         probes = io.read_csv(run_dir / "probes.csv")
-        ax.plot(probes["time"], probes[column], lw=0.8, label=label,
+        ax.plot(probes["time"], probes[column], lw=0.7, label=label,
                 color=COLORS.get(label.split("-")[0]))
-    if exact is not None:
-        ax.axhline(exact, color="k", ls="--", lw=1.0, label="rho g (H_top - y_P)")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel(ylabel)
-    ax.legend(ncol=3, fontsize=8)
-    ax.grid(alpha=0.3)
+        if exact is not None:
+            ax.axhline(exact, color="k", ls="--", lw=0.8, label="rho g (H_top - y_P)")
+        ax.set_ylabel(ylabel, fontsize=7)
+        ax.legend(loc="upper right", fontsize=7, ncol=2)
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("t (s)")
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
