@@ -95,3 +95,16 @@ def test_output_folder_holding_a_run_is_refused(tmp_path: Path) -> None:
                      "--out", str(out))
     assert second.returncode == 2
     assert "holds another run" in second.stderr
+
+
+def test_study_command_lists_and_rejects() -> None:
+    listed = mpsflow("study")
+    assert listed.returncode == 0
+    for name in ("hydrostatic-formulas", "hydrostatic-resolution", "hydrostatic-sensitivity",
+                 "martin-moyce"):
+        assert name in listed.stdout
+    bad = mpsflow("study", "no-such-study")
+    assert bad.returncode == 2
+    assert bad.stderr.strip().splitlines() == [
+        "error: unknown study 'no-such-study'; allowed: hydrostatic-formulas, "
+        "hydrostatic-resolution, hydrostatic-sensitivity, martin-moyce"]

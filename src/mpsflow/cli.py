@@ -1,14 +1,21 @@
 """Command-line interface: a thin layer over :mod:`mpsflow.cases` and :class:`Simulation`.
 
 Every user error (configuration, unknown case, unwritable folder) ends with
-one line ``error: ...`` on stderr and exit status 2; a run that cannot
-continue (non-finite values) ends with exit status 3.
+one line ``error: ...`` on stderr and exit status 2; a run stopped by a health
+check (non-finite values, a particle too fast, dt collapse, fluid lost, PPE not
+converging) ends with one line ``error: ...`` and exit status 3; an interrupted
+run (SIGINT, SIGTERM) finishes its step, writes a checkpoint and ends with exit
+status 130 and a line saying how to resume.
 """
 
 from __future__ import annotations
 
+import logging
+import signal
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +29,7 @@ from .cases import CASES, case_config
 from .config import ConfigError, apply_overrides, load_toml, to_dict, validate_config
 from .integrator import PHASES
 from .output import RUN_MARKERS
+from .output import logger as run_logger
 from .pressure.sources import SOURCE_TERMS
 from .simulation import RunResult, Simulation, SimulationError
 
@@ -81,6 +89,47 @@ class ProgressDisplay:
         self.progress.update(self.task, completed=sim.time, t=sim.time, step=sim.step_count)
         self.progress.stop()
 
+    def abort(self, sim: Simulation, error: BaseException, result: RunResult) -> None:
+        self.progress.stop()
+
+
+@contextmanager
+def _stop_on_signals(sim: Simulation) -> Iterator[None]:
+    """SIGINT / SIGTERM ask ``sim`` to stop after the current step; a second one aborts."""
+
+    def handler(signum: int, frame: Any) -> None:
+        if sim.stop_requested is not None:
+            raise KeyboardInterrupt
+        sim.request_stop(signal.Signals(signum).name)
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+@contextmanager
+def _console_log(quiet: bool, verbose: bool) -> Iterator[None]:
+    """Show run-log lines on the console: warnings by default, every line with --verbose."""
+    if quiet:
+        yield
+        return
+    from rich.logging import RichHandler
+
+    handler = RichHandler(console=console, show_time=False, show_path=False, markup=False)
+    handler.setLevel(logging.INFO if verbose else logging.WARNING)
+    handler.addFilter(lambda record: record.levelno < logging.ERROR)  # errors: one line below
+    level = run_logger.level
+    run_logger.addHandler(handler)
+    run_logger.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        run_logger.removeHandler(handler)
+        run_logger.setLevel(level)
+
 
 def _print_summary(result: RunResult) -> None:
     s = result.summary
@@ -108,34 +157,66 @@ def main() -> None:
 
 
 @main.command()
-@click.argument("case")
+@click.argument("case", required=False)
 @click.option("--set", "settings", multiple=True, metavar="KEY=VALUE",
               help="override any option, e.g. --set numerics.source=ddaf (repeatable)")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
               help="results folder (default: results/<case>-<source>, numbered if taken)")
 @click.option("--overwrite", is_flag=True, help="allow writing into a folder holding a run")
-@click.option("--quiet", "-q", is_flag=True, help="no progress bar or summary")
-def run(case: str, settings: tuple[str, ...], out_dir: Path | None, overwrite: bool,
-        quiet: bool) -> None:
-    """Run CASE: a built-in case name (see `mpsflow cases`) or a TOML case file."""
+@click.option("--resume", "resume_dir", type=click.Path(path_type=Path), default=None,
+              metavar="DIR", help="continue the run in results folder DIR from its checkpoint "
+              "(--set may change time.end_time, output.* and health.*)")
+@click.option("--quiet", "-q", is_flag=True, help="no progress bar, summary or warnings")
+@click.option("--verbose", "-v", is_flag=True, help="also print the run log's per-frame lines")
+def run(case: str | None, settings: tuple[str, ...], out_dir: Path | None, overwrite: bool,
+        resume_dir: Path | None, quiet: bool, verbose: bool) -> None:
+    """Run CASE: a built-in case name (see `mpsflow cases`) or a TOML case file.
+
+    With --resume DIR (and no CASE), continue the run in DIR from its checkpoint.
+    """
+    out: Path | None = None
+    sim: Simulation | None = None
     try:
-        config = _load(case, settings)
-        sim = Simulation(config)
-        out = out_dir if out_dir is not None else _default_out(config.name, config.numerics.source)
+        if resume_dir is not None:
+            if case is not None or out_dir is not None:
+                raise ConfigError("--resume DIR continues the run in DIR: give no CASE and "
+                                  "no --out")
+            sim = Simulation.resume(resume_dir, list(settings))
+            out = resume_dir
+        elif case is None:
+            raise ConfigError("give a CASE (see `mpsflow cases`) or --resume DIR")
+        else:
+            config = _load(case, settings)
+            sim = Simulation(config)
+            out = out_dir if out_dir is not None else _default_out(config.name,
+                                                                   config.numerics.source)
         callbacks = [] if quiet else [ProgressDisplay(sim.config.time.end_time)]
         if not quiet:
-            console.print(f"{config.name}: {sim.state.n} particles "
+            what = (f"resuming at step {sim.step_count}, t = {sim.time:.6g} s"
+                    if resume_dir is not None else "")
+            console.print(f"{sim.config.name}: {sim.state.n} particles "
                           f"({sim.initial_counts['fluid']} fluid), l0 = {sim.spacing:g} m, "
-                          f"source {config.numerics.source}, output {out}")
-        result = sim.run(out_dir=out, callbacks=callbacks, overwrite=overwrite)
+                          f"source {sim.config.numerics.source}, output {out} {what}".rstrip())
+        with _console_log(quiet, verbose), _stop_on_signals(sim):
+            result = sim.run(out_dir=out, callbacks=callbacks, overwrite=overwrite)
     except ConfigError as exc:
         _fail(str(exc))
     except SimulationError as exc:
-        _fail(str(exc), status=3)
+        snap = sim.last_good if sim is not None else None
+        saved = (f"; last good state (step {snap.step}, t = {snap.time:.6g} s) saved: "
+                 f"mpsflow run --resume {out}" if snap is not None and out is not None else "")
+        _fail(f"{exc}{saved}", status=3)
     except OSError as exc:
         _fail(f"{exc.filename or ''}: {exc.strerror or exc}")
     except KeyboardInterrupt:
-        _fail("interrupted", status=130)
+        _fail("interrupted" + (f"; last good state saved: mpsflow run --resume {out}"
+                               if out is not None and (out / "checkpoint.npz").exists() else ""),
+              status=130)
+    if result.status == "interrupted":
+        click.echo(f"interrupted ({sim.stop_requested}) at step {sim.step_count}, "
+                   f"t = {sim.time:.6g} s; checkpoint saved in {out}; resume with: "
+                   f"mpsflow run --resume {out}", err=True)
+        sys.exit(130)
     if not quiet:
         _print_summary(result)
 
@@ -162,6 +243,119 @@ def show_config(case: str, settings: tuple[str, ...]) -> None:
     except ConfigError as exc:
         _fail(str(exc))
     click.echo(tomli_w.dumps(to_dict(config)), nl=False)
+
+
+def _times(text: str | None) -> list[float] | None:
+    if not text:
+        return None
+    try:
+        return [float(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise ConfigError(f"--times {text!r}: expected comma-separated times in s, "
+                          "e.g. 0.1,0.2") from None
+
+
+@main.command()
+@click.argument("run_dir", type=click.Path(path_type=Path))
+@click.option("--field", default="pressure", show_default=True,
+              help="particle colour: a frame field (pressure, pnd, divergence, source, "
+              "density, surface) or speed")
+@click.option("--times", default=None, metavar="T1,T2,...",
+              help="snapshot times in s (nearest frames; default: 4 frames over the run)")
+@click.option("--probe-field", "probe_fields", multiple=True, default=("pressure",),
+              show_default=True, help="probe field to plot (repeatable): pressure, source, "
+              "divergence, pnd, or with _nearest")
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
+              help="folder of the PNG files (default: RUN_DIR/plots)")
+def plot(run_dir: Path, field: str, times: str | None, probe_fields: tuple[str, ...],
+         out_dir: Path | None) -> None:
+    """Plot the probe series and particle snapshots of the run in RUN_DIR as PNG files."""
+    from . import plotting
+
+    try:
+        written = []
+        if (run_dir / "probes.csv").exists():
+            written += plotting.plot_probes(run_dir, probe_fields, out_dir)
+        written += plotting.plot_snapshots(run_dir, field, _times(times), out_dir)
+    except (ConfigError, ValueError) as exc:
+        _fail(str(exc))
+    except OSError as exc:
+        _fail(str(exc))
+    for path in written:
+        click.echo(str(path))
+
+
+@main.command()
+@click.argument("run_dir", type=click.Path(path_type=Path))
+@click.option("--field", default="pressure", show_default=True,
+              help="particle colour: a frame field or speed")
+@click.option("--fps", default=10, show_default=True, type=click.IntRange(1, 100),
+              help="frames per second")
+@click.option("--max-frames", default=200, show_default=True, type=click.IntRange(1),
+              help="most frames in the GIF (evenly spread)")
+@click.option("--out", "out_file", type=click.Path(path_type=Path), default=None,
+              help="GIF file (default: RUN_DIR/run_<field>.gif)")
+def animate(run_dir: Path, field: str, fps: int, max_frames: int, out_file: Path | None
+            ) -> None:
+    """Write a GIF animation of the frames of the run in RUN_DIR."""
+    from . import plotting
+
+    try:
+        path = plotting.animate(run_dir, field, out_file, fps=fps, max_frames=max_frames)
+    except (ValueError, OSError) as exc:
+        _fail(str(exc))
+    click.echo(str(path))
+
+
+@main.command()
+@click.argument("run_dir", type=click.Path(path_type=Path))
+def info(run_dir: Path) -> None:
+    """Print the summary of the run in RUN_DIR (configuration, speed, health events)."""
+    from . import plotting
+
+    try:
+        lines = plotting.run_info(run_dir)
+    except (ValueError, OSError) as exc:
+        _fail(str(exc))
+    click.echo("\n".join(lines))
+
+
+@main.command()
+@click.argument("name", required=False)
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
+              help="study folder (default: studies/<name>); rerunning resumes it")
+@click.option("--reduced", is_flag=True, help="coarse, short version (minutes, for checks)")
+@click.option("--workers", type=int, default=None, help="parallel runs (default: all cores)")
+def study(name: str | None, out_dir: Path | None, reduced: bool, workers: int | None) -> None:
+    """Run (or resume) study NAME and write its figures and tables; no NAME lists the studies."""
+    from .studies import STUDIES, run_study
+
+    if name is None:
+        for key, info in STUDIES.items():
+            click.echo(f"{key:26s} {info.description}")
+        return
+    if name not in STUDIES:
+        _fail(f"unknown study {name!r}; allowed: {', '.join(STUDIES)}")
+    out = out_dir if out_dir is not None else Path("studies") / (
+        name + ("-reduced" if reduced else ""))
+    progress = Progress(TextColumn(f"[bold]{name}"), BarColumn(),
+                        TextColumn("{task.completed}/{task.total} runs  {task.fields[last]}"),
+                        TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                        console=console)
+    task = progress.add_task("study", total=None, last="")
+
+    def report(done: int, total: int, label: str) -> None:
+        progress.update(task, completed=done, total=total, last=label)
+
+    try:
+        with progress:
+            files = run_study(name, out, reduced=reduced, workers=workers, progress=report)
+    except ConfigError as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        _fail(f"interrupted; rerun the same command to resume ({out})", status=130)
+    for path in files:
+        click.echo(str(path))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -34,7 +34,7 @@ class ConfigError(ValueError):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_default=True)
+    model_config = ConfigDict(extra="forbid", validate_default=True, allow_inf_nan=False)
 
 
 Vector = Annotated[list[float], Field(min_length=2, max_length=3)]
@@ -158,6 +158,29 @@ class Output(_Model):
 
     frame_interval: float = Field(0.02, ge=0, description="VTU frame interval (s); 0: none")
     probe_interval: float = Field(0.001, ge=0, description="probe interval (s); 0: every step")
+    checkpoint_interval: float = Field(
+        0.1, ge=0, description="checkpoint interval (s of simulated time); 0: only at the end")
+
+
+class Health(_Model):
+    """Run-time health checks; a failed check stops the run with a checkpoint of its last good
+    state (see :mod:`mpsflow.simulation`)."""
+
+    max_speed: float | None = Field(
+        None, gt=0, description="largest allowed fluid particle speed (m/s); default "
+        "speed_factor x sqrt(|u0|^2 + 2 |g| H), H the height span of fluid and tank floor")
+    speed_factor: float = Field(
+        5.0, gt=0, description="multiple of the expected largest speed used for max_speed")
+    dt_min: float | None = Field(
+        None, gt=0, description="smallest allowed adaptive dt (s); default dt_max / 1000")
+    max_lost_fraction: float = Field(
+        0.1, gt=0, le=1, description="stop when more than this fraction of the initial fluid "
+        "has left the domain; 1 never stops")
+    ppe_unconverged: Literal["stop", "warn"] = Field(
+        "stop", description="on PPE steps that hit solver.max_iterations: stop after "
+        "max_unconverged_steps in a row, or only warn")
+    max_unconverged_steps: int = Field(
+        10, ge=1, description="consecutive unconverged PPE steps that stop the run")
 
 
 class CaseConfig(_Model):
@@ -177,6 +200,7 @@ class CaseConfig(_Model):
     time: Time = Field(default_factory=Time)
     solver: Solver = Field(default_factory=Solver)
     output: Output = Field(default_factory=Output)
+    health: Health = Field(default_factory=Health)
 
     @model_validator(mode="after")
     def _geometry(self) -> CaseConfig:
@@ -216,6 +240,21 @@ class CaseConfig(_Model):
         if self.particles.spacing is not None:
             self.check_spacing(self.particles.spacing)
         lower, upper = self.domain_box()
+        if any(lo >= hi for lo, hi in zip(lower, upper, strict=True)):
+            raise ConfigError(f"domain = {lower.tolist()}..{upper.tolist()}: lower must be below "
+                              "upper in every component")
+        for i, f in enumerate(self.fluid):
+            if any(lo < dl or hi > dh for lo, hi, dl, dh in
+                   zip(f.lower, f.upper, lower, upper, strict=True)):
+                raise ConfigError(f"fluid.{i} = {f.lower}..{f.upper}: outside the domain "
+                                  f"{lower.tolist()}..{upper.tolist()} (fluid outside it is "
+                                  "removed at once)")
+        h, t = self.health, self.time
+        if h.dt_min is not None:
+            for name, dt in (("time.dt_max", t.dt_max), ("time.dt_fixed", t.dt_fixed)):
+                if dt is not None and h.dt_min > dt:
+                    raise ConfigError(f"health.dt_min = {h.dt_min:g}: above {name} = {dt:g}; "
+                                      "every step would stop the run")
         for i, p in enumerate(self.probes):
             if any(x < lo or x > hi for x, lo, hi in zip(p.position, lower, upper, strict=True)):
                 raise ConfigError(f"probes.{i}.position = {p.position}: outside the domain "
@@ -242,6 +281,32 @@ class CaseConfig(_Model):
                     f"({thinnest:g} m thin); allowed: at most "
                     f"{thinnest / MIN_PARTICLES_ACROSS:g} m "
                     f"({MIN_PARTICLES_ACROSS} particles across)")
+
+    def reference_speed(self) -> float:
+        """Expected largest fluid speed sqrt(|u0|_max^2 + 2 |g| H) (m/s).
+
+        H is the height span, along gravity, from the highest fluid point down to the lowest
+        fluid point or tank floor: a particle falling that far from rest reaches sqrt(2 |g| H).
+        Zero when the case has neither gravity nor an initial velocity.
+        """
+        g = np.asarray(self.physics.gravity, float)
+        g_norm = float(np.linalg.norm(g))
+        u0 = max((float(np.linalg.norm(f.velocity)) for f in self.fluid if f.velocity),
+                 default=0.0)
+        height = 0.0
+        if g_norm > 0.0:
+            down = g / g_norm
+
+            def heights(lower: list[float], upper: list[float]) -> np.ndarray:
+                corners = np.array(np.meshgrid(*zip(lower, upper, strict=True)))
+                return -(corners.reshape(len(lower), -1).T @ down)
+
+            fluid = np.concatenate([heights(f.lower, f.upper) for f in self.fluid])
+            lowest = float(fluid.min())
+            if self.tank is not None:
+                lowest = min(lowest, float(heights(self.tank.lower, self.tank.upper).min()))
+            height = float(fluid.max()) - lowest
+        return float(np.sqrt(u0 * u0 + 2.0 * g_norm * height))
 
     def domain_box(self) -> tuple[np.ndarray, np.ndarray]:
         """The box outside which fluid particles are removed (m)."""

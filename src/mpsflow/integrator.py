@@ -225,13 +225,18 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
                     collisions, rebuilt)
 
 
+def outside_fluid(state: ParticleState, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Mask of the fluid particles outside the box [lower, upper] or with non-finite position."""
+    inside = np.all((state.position >= lower) & (state.position <= upper), axis=1)
+    return (state.kind == FLUID) & ~inside
+
+
 def remove_outside(state: ParticleState, lower: np.ndarray, upper: np.ndarray) -> int:
     """Remove fluid particles outside the box [lower, upper] or with non-finite position.
 
     Returns how many were removed.
     """
-    inside = np.all((state.position >= lower) & (state.position <= upper), axis=1)
-    lost = (state.kind == FLUID) & ~inside
+    lost = outside_fluid(state, lower, upper)
     count = int(lost.sum())
     if count:
         state.keep(~lost)

@@ -19,6 +19,14 @@ import numpy as np
 from numba import njit, prange
 
 
+class NonFinitePositionError(ValueError):
+    """Positions given to the neighbour search hold NaN or inf; ``indices`` lists the rows."""
+
+    def __init__(self, message: str, indices: np.ndarray) -> None:
+        super().__init__(message)
+        self.indices = indices
+
+
 @njit(cache=True)
 def _bin_particles(position, lower, cell_size, shape):
     """Counting sort of particles into cells; returns (cell_of, cell_start, cell_particles)."""
@@ -181,7 +189,8 @@ def find_pairs(position: np.ndarray, radius: float,
         return np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64)
     if not np.isfinite(position).all():
         bad = np.flatnonzero(~np.isfinite(position).all(axis=1))
-        raise ValueError(f"non-finite positions of {bad.size} particles (first index {bad[0]})")
+        raise NonFinitePositionError(
+            f"non-finite positions of {bad.size} particles (first index {bad[0]})", bad)
     lower, cell, shape = _grid(position, radius, bounds)
     _, cell_start, cell_particles = _bin_particles(position, lower, cell, shape)
     offsets = _cell_offsets(dim)

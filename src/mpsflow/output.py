@@ -7,20 +7,31 @@ Layout of ``out_dir``::
     frames/frame_NNNNNN.vtu
     probes.csv          probe time series (one row per probe interval)
     steps.csv           per-step diagnostics: t, dt, PPE iterations and residual, counts
-    summary.json        run summary (counts, steps, wall time, throughput, phase times)
+    summary.json        run summary (counts, steps, wall time, throughput, phase times,
+                        health events, status)
+    checkpoint.npz      the latest checkpoint (mpsflow run --resume DIR continues from it)
+    run.log             configuration summary, versions, per-frame diagnostics, events
 
 Every file is written atomically, so a killed run leaves complete files only.
+Checkpoints are written every ``output.checkpoint_interval`` of simulated time, at
+the end of the run, when the run is interrupted, and (holding the last good state)
+when a health check stops it.
 """
 
 from __future__ import annotations
 
+import logging
+import platform
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import io
+from . import __version__, io
+from .checkpoint import CHECKPOINT_NAME, Snapshot
 from .config import ConfigError, to_dict
+from .health import SimulationError
 from .particles import FLUID
 
 if TYPE_CHECKING:
@@ -36,65 +47,297 @@ STEP_COLUMNS: tuple[str, ...] = (
 #: Files whose presence marks a folder as holding a run.
 RUN_MARKERS: tuple[str, ...] = ("config.toml", "summary.json", "run.pvd")
 
+#: Name of the run log in a results folder.
+LOG_NAME: str = "run.log"
+
+#: Logger of run-time messages (the CLI shows WARNING and, with --verbose, INFO).
+logger = logging.getLogger("mpsflow.run")
+logger.addHandler(logging.NullHandler())
+
+
+def kinetic_energy(sim: Simulation) -> float:
+    """Kinetic energy of the fluid, sum 0.5 m |u|^2 (J; per metre of depth in 2D)."""
+    v = sim.state.velocity[sim.state.kind == FLUID]
+    return 0.5 * sim.scheme.mass * float(np.einsum("ij,ij->", v, v))
+
+
+def environment() -> dict[str, str]:
+    """Versions of mpsflow and its numerical dependencies, and the platform."""
+    import numba
+    import scipy
+
+    return {
+        "mpsflow": __version__, "python": platform.python_version(), "numpy": np.__version__,
+        "numba": numba.__version__, "scipy": scipy.__version__, "platform": platform.platform(),
+        "numba_threads": str(numba.get_num_threads()),
+    }
+
+
+class RunLog:
+    """The lines of ``run.log``, kept in memory and rewritten atomically on :meth:`flush`."""
+
+    def __init__(self, path: Path, lines: list[str] | None = None) -> None:
+        self.path = path
+        self.lines: list[str] = list(lines or [])
+
+    def add(self, text: str, level: int = logging.INFO) -> None:
+        """Append one line (stamped with the wall-clock time) and pass it to :data:`logger`."""
+        self.lines.append(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {text}")
+        logger.log(level, text)
+
+    def flush(self) -> None:
+        """Write the log file (atomically)."""
+        io.atomic_write_text(self.path, "\n".join(self.lines) + "\n")
+
+
+def frame_line(sim: Simulation, frame: int, info: StepInfo | None) -> str:
+    """The per-frame diagnostics line of run.log."""
+    solver = (f"dt {info.dt:.4g} s, PPE {info.iterations} it, residual {info.residual:.3g}"
+              if info is not None else "initial state")
+    return (f"frame {frame}: step {sim.step_count}, t = {sim.time:.6g} s, {solver}, "
+            f"kinetic energy {kinetic_energy(sim):.6g} J, fluid {sim.state.count(FLUID)}, "
+            f"particles {sim.state.n}, lost {sim.lost}")
+
 
 class ResultsWriter:
-    """Writes configuration, frames, probes and summary of a run into ``out_dir``."""
+    """Writes configuration, frames, probes, steps, log, checkpoints and summary into ``out_dir``.
 
-    def __init__(self, out_dir: str | Path, overwrite: bool = False) -> None:
+    With ``resume`` (the ``writer.*`` entries of a checkpoint, see
+    :meth:`Simulation.resume <mpsflow.simulation.Simulation.resume>`) the writer continues
+    the run already in ``out_dir``: it keeps the frames and step rows up to the
+    checkpoint and appends to them.
+    """
+
+    def __init__(self, out_dir: str | Path, overwrite: bool = False,
+                 resume: dict[str, np.ndarray] | None = None) -> None:
         self.out_dir = Path(out_dir)
         self.overwrite = overwrite
+        self.resume = resume
         self.frames: list[tuple[float, str]] = []
         self.steps: dict[str, list[float]] = {name: [] for name in STEP_COLUMNS}
         self.next_frame = 0.0
+        self.next_checkpoint = np.inf
+        self.log = RunLog(self.out_dir / LOG_NAME)
+        self._events_logged = 0
+        self._last_info: StepInfo | None = None
+        self._committed: tuple[int, int, int, float, float] = (0, 0, 0, 0.0, np.inf)
 
+    # -- hooks -------------------------------------------------------------------------
     def start(self, sim: Simulation) -> None:
-        """Create the folder (refusing one that holds another run) and write frame 0."""
+        """Create the folder (refusing one that holds another run) and write frame 0.
+
+        When resuming, restore the frame list and step table of the checkpoint instead.
+        """
         out = self.out_dir
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out {str(out)!r}: exists and is not a folder")
-        if not self.overwrite and any((out / m).exists() for m in RUN_MARKERS):
+        if self.resume is None and not self.overwrite and any(
+                (out / m).exists() for m in RUN_MARKERS):
             raise ConfigError(f"--out {str(out)!r}: folder holds another run; choose another "
                               "folder or pass --overwrite")
         (out / "frames").mkdir(parents=True, exist_ok=True)
         io.write_toml(out / "config.toml", to_dict(sim.config))
-        self._write_frame(sim)
-        self.next_frame = sim.time + sim.config.output.frame_interval
+        interval = sim.config.output.checkpoint_interval
+        if self.resume is None:
+            self._log_header(sim)
+            self._write_frame(sim, None)
+            self.next_frame = sim.time + sim.config.output.frame_interval
+            self.next_checkpoint = sim.time + interval if interval > 0 else np.inf
+        else:
+            self._restore(sim)
+        self._events_logged = len(sim.health.events)
+        self._commit(sim)
+        if self.resume is None:  # replaces the checkpoint of an overwritten run
+            self._write_checkpoint(sim, Snapshot.capture(sim))
+        self.log.flush()
 
     def after_step(self, sim: Simulation, info: StepInfo) -> None:
-        """Log the step; write a frame (and refresh the CSVs) when a frame time is reached."""
+        """Log the step; write a frame (and refresh the CSVs) when a frame time is reached;
+        write a checkpoint when a checkpoint time is reached."""
         row = (sim.step_count, sim.time, info.dt, info.iterations, info.residual,
                int(info.converged), info.unknowns, info.surface, info.isolated, info.collisions,
                sim.state.count(FLUID), sim.lost)
         for name, value in zip(STEP_COLUMNS, row, strict=True):
             self.steps[name].append(value)
-        self._maybe_frame(sim)
+        self._last_info = info
+        self._log_events(sim)
+        wrote = self._maybe_frame(sim, info)
+        interval = sim.config.output.checkpoint_interval
+        due = sim.time >= self.next_checkpoint - 1e-9 * max(interval, 1.0)
+        if due:
+            while self.next_checkpoint <= sim.time + 1e-9 * interval:
+                self.next_checkpoint += interval
+        self._commit(sim)
+        if due:
+            if not wrote:
+                self._write_tables(sim)
+            self._write_checkpoint(sim, Snapshot.capture(sim))
+            self.log.flush()
 
     def finish(self, sim: Simulation, result: RunResult) -> None:
-        """Write the last frame, the probe CSV and the summary."""
-        if not self.frames or self.frames[-1][0] < sim.time:
-            self._write_frame(sim)
+        """Write the last frame (unless interrupted), the tables, a checkpoint and the summary."""
+        self._log_events(sim)
+        if result.status == "completed" and (not self.frames or self.frames[-1][0] < sim.time):
+            self._write_frame(sim, self._last_info)
+        self._commit(sim)
         self._write_tables(sim)
-        summary = dict(result.summary)
-        summary["frames"] = len(self.frames)
-        io.write_json(self.out_dir / "summary.json", summary)
+        self._write_checkpoint(sim, Snapshot.capture(sim))
+        s = result.summary
+        if result.status == "interrupted":
+            self.log.add(f"interrupted ({sim.stop_requested}) at step {sim.step_count}, "
+                         f"t = {sim.time:.6g} s; checkpoint written; resume with: "
+                         f"mpsflow run --resume {self.out_dir}", logging.WARNING)
+        else:
+            self.log.add(f"completed: {s['steps']} steps to t = {s['simulated_time']:.6g} s "
+                         f"in {s['wall_time']:.3f} s wall, "
+                         f"{s['particle_steps_per_second']:.4g} particle-steps/s")
+        self._write_summary(result)
+        self.log.flush()
 
-    def _maybe_frame(self, sim: Simulation) -> None:
+    def abort(self, sim: Simulation, error: BaseException, result: RunResult) -> None:
+        """A health check failed (or a hard interrupt): save the last good state.
+
+        Writes a checkpoint of ``sim.last_good`` (the state before the failing step),
+        the tables up to that step, the log and the summary with the health events.
+        """
+        self._log_events(sim)
+        snap = sim.last_good
+        if not isinstance(error, SimulationError) and self._committed[0] == sim.step_count:
+            # a hard interrupt after this writer finished the step: the current state is good
+            snap = Snapshot.capture(sim)
+        if snap is not None and snap.step == self._committed[0]:
+            self._rollback()
+            self._write_checkpoint(sim, snap)
+            saved = f"last good state (step {snap.step}, t = {snap.time:.6g} s) saved"
+        else:
+            saved = "no checkpoint written"
+        self._write_tables(sim)
+        message = str(error) or type(error).__name__
+        self.log.add(f"stopped: {message}; {saved}", logging.ERROR)
+        summary = dict(result.summary)
+        summary["stop_reason"] = message
+        self._write_summary(result, summary)
+        self.log.flush()
+
+    # -- helpers -------------------------------------------------------------------------
+    def _commit(self, sim: Simulation) -> None:
+        """Remember the writer state that belongs to the end of the current step."""
+        self._committed = (sim.step_count, len(self.steps["step"]), len(self.frames),
+                           self.next_frame, self.next_checkpoint)
+
+    def _rollback(self) -> None:
+        """Drop step rows and frames after the last committed step (a partial after_step)."""
+        _, rows, frames, self.next_frame, self.next_checkpoint = self._committed
+        for values in self.steps.values():
+            del values[rows:]
+        del self.frames[frames:]
+
+    def _state_arrays(self) -> dict[str, np.ndarray]:
+        _, rows, frames, next_frame, next_checkpoint = self._committed
+        data = {
+            "writer.frame_times": np.array([t for t, _ in self.frames[:frames]], dtype=float),
+            "writer.frame_names": np.array([n for _, n in self.frames[:frames]], dtype=str),
+            "writer.next_frame": np.array(next_frame),
+            "writer.next_checkpoint": np.array(next_checkpoint),
+        }
+        for name, values in self.steps.items():
+            data[f"writer.steps.{name}"] = np.asarray(values[:rows], dtype=float)
+        return data
+
+    def _restore(self, sim: Simulation) -> None:
+        state = self.resume or {}
+        times = np.asarray(state.get("writer.frame_times", np.zeros(0)), dtype=float)
+        names = [str(n) for n in state.get("writer.frame_names", np.zeros(0, dtype=str))]
+        self.frames = list(zip(times.tolist(), names, strict=True))
+        self.next_frame = float(state.get("writer.next_frame", sim.time))
+        self.next_checkpoint = float(state.get("writer.next_checkpoint", np.inf))
+        interval = sim.config.output.checkpoint_interval
+        if not np.isfinite(self.next_checkpoint) and interval > 0:
+            self.next_checkpoint = sim.time + interval
+        for name in STEP_COLUMNS:
+            values = np.asarray(state.get(f"writer.steps.{name}", np.zeros(0)))
+            self.steps[name] = (values.astype(np.int64).tolist() if name in _INT_COLUMNS
+                                else values.tolist())
+        old = self.out_dir / LOG_NAME
+        self.log.lines = old.read_text().splitlines() if old.exists() else []
+        self.log.add(f"resumed from {CHECKPOINT_NAME} at step {sim.step_count}, "
+                     f"t = {sim.time:.6g} s (end time {sim.config.time.end_time:g} s); "
+                     + ", ".join(f"{k} {v}" for k, v in environment().items()))
+        if not self.frames:
+            self._write_frame(sim, None)
+        io.write_pvd(self.out_dir / "run.pvd", self.frames)  # before frames are deleted
+        self._write_tables(sim)
+        # leftovers of the interrupted process: temporary files and frames after the checkpoint
+        for folder in (self.out_dir, self.out_dir / "frames"):
+            for tmp in folder.glob(".*.tmp-*"):
+                tmp.unlink(missing_ok=True)
+        kept = {Path(n).name for _, n in self.frames}
+        for frame in (self.out_dir / "frames").glob("frame_*.vtu"):
+            if frame.name not in kept:
+                frame.unlink()
+
+    def _log_header(self, sim: Simulation) -> None:
+        c = sim.config
+        self.log.lines = []
+        self.log.add("mpsflow run: " + ", ".join(f"{k} {v}" for k, v in environment().items()))
+        self.log.add(
+            f"case {c.name}: source {c.numerics.source}, laplacian {c.numerics.laplacian}, "
+            f"gradient {c.numerics.gradient}, density {c.numerics.density_model}, "
+            f"l0 = {sim.spacing:g} m, particles {sim.state.n} (fluid "
+            f"{sim.initial_counts['fluid']}, wall {sim.initial_counts['wall']}, dummy "
+            f"{sim.initial_counts['dummy']}), end time {c.time.end_time:g} s, dt_max "
+            f"{c.time.dt_max:g} s, solver {c.solver.method}/{c.solver.preconditioner} "
+            f"rtol {c.solver.rtol:g}")
+        h = sim.health
+        self.log.add(f"health: max_speed {h.max_speed} m/s, dt_min {h.dt_min} s, "
+                     f"max_lost_fraction {h.max_lost_fraction}, ppe_unconverged "
+                     f"{h.ppe_unconverged} after {h.max_unconverged_steps} steps")
+
+    def _log_events(self, sim: Simulation) -> None:
+        events = sim.health.events
+        for event in events[self._events_logged:]:
+            if not event.fatal:
+                self.log.add(f"warning ({event.kind}): {event.message}", logging.WARNING)
+        self._events_logged = len(events)
+
+    def _maybe_frame(self, sim: Simulation, info: StepInfo) -> bool:
         interval = sim.config.output.frame_interval
         if interval <= 0.0 or sim.time < self.next_frame - 1e-9 * max(interval, 1.0):
-            return
-        self._write_frame(sim)
+            return False
+        self._write_frame(sim, info)
         while self.next_frame <= sim.time + 1e-9 * interval:
             self.next_frame += interval
         self._write_tables(sim)
+        self.log.flush()
+        return True
 
-    def _write_frame(self, sim: Simulation) -> None:
+    def _write_frame(self, sim: Simulation, info: StepInfo | None) -> None:
         name = f"frames/frame_{len(self.frames):06d}.vtu"
         io.write_frame(self.out_dir / name, sim.state, sim.time)
         self.frames.append((sim.time, name))
         io.write_pvd(self.out_dir / "run.pvd", self.frames)
+        self.log.add(frame_line(sim, len(self.frames) - 1, info))
 
     def _write_tables(self, sim: Simulation) -> None:
         if sim.probes.names:
             io.write_csv(self.out_dir / "probes.csv", sim.probes.columns())
         io.write_csv(self.out_dir / "steps.csv",
                      {name: np.asarray(values) for name, values in self.steps.items()})
+
+    def _write_checkpoint(self, sim: Simulation, snap: Snapshot) -> None:
+        data = sim.checkpoint_arrays(snap)
+        data.update(self._state_arrays())
+        io.write_checkpoint(self.out_dir / CHECKPOINT_NAME, data)
+
+    def _write_summary(self, result: RunResult, summary: dict | None = None) -> None:
+        summary = dict(result.summary if summary is None else summary)
+        summary["frames"] = len(self.frames)
+        if result.status != "completed":
+            summary["resume"] = f"mpsflow run --resume {self.out_dir}"
+        io.write_json(self.out_dir / "summary.json", summary)
+
+
+#: Integer columns of steps.csv.
+_INT_COLUMNS: frozenset[str] = frozenset(
+    {"step", "ppe_iterations", "ppe_converged", "unknowns", "surface", "isolated",
+     "collisions", "fluid", "lost"})

@@ -1,30 +1,40 @@
 """The run loop: a :class:`Simulation` owns the state and advances it to an end time.
 
-Services (results writing, progress display) plug in as callbacks with three
-optional hooks, ``start(sim)``, ``after_step(sim, info)`` and
-``finish(sim, result)``; the loop itself does no I/O. A run returns a
+Services (results writing, progress display) plug in as callbacks with four
+optional hooks, ``start(sim)``, ``after_step(sim, info)``,
+``finish(sim, result)`` and ``abort(sim, error, result)`` (a run stopped by a
+health check or a hard interrupt); the loop itself does no I/O. A run returns a
 :class:`RunResult` holding the probe series and a summary, so a notebook user
 needs no files at all::
 
     sim = mpsflow.cases.dam_break(source="sdaf", spacing=0.01)
     result = sim.run(end_time=0.5)
     result.probes["A.pressure"]
+
+Every step is watched by a :class:`~mpsflow.health.HealthMonitor`; before each
+step the simulation keeps a :class:`~mpsflow.checkpoint.Snapshot` of itself
+(``last_good``), which a results writer saves when a check stops the run.
+:meth:`Simulation.request_stop` (called by the CLI's SIGINT/SIGTERM handlers)
+ends a run cleanly after the current step; :meth:`Simulation.resume` continues
+a run from the checkpoint in its results folder.
 """
 
 from __future__ import annotations
 
 import platform
 import time as _time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
 from . import __version__, geometry
+from . import checkpoint as _checkpoint
 from .config import CaseConfig, ConfigError, apply_overrides, load_toml, to_dict, validate_config
-from .integrator import PHASES, PhaseTimer, Scheme, StepInfo, advance, remove_outside
-from .neighbors import NeighborList
+from .health import DT_MIN_FRACTION, HealthMonitor, SimulationError
+from .integrator import PHASES, PhaseTimer, Scheme, StepInfo, advance, outside_fluid
+from .neighbors import NeighborList, NonFinitePositionError
 from .particles import DUMMY, FLUID, WALL, ParticleState
 from .probes import ProbeRecorder
 
@@ -32,8 +42,8 @@ from .probes import ProbeRecorder
 DT_MAX_PER_SPACING: float = 0.01
 
 
-class SimulationError(RuntimeError):
-    """A run that cannot continue (e.g. non-finite values); the message says when and where."""
+#: Configuration keys that may change when a run is resumed (prefixes of dotted keys).
+RESUMABLE_KEYS: tuple[str, ...] = ("time.end_time", "output.", "health.", "description")
 
 
 class Callback(Protocol):
@@ -42,6 +52,7 @@ class Callback(Protocol):
     def start(self, sim: Simulation) -> None: ...
     def after_step(self, sim: Simulation, info: StepInfo) -> None: ...
     def finish(self, sim: Simulation, result: RunResult) -> None: ...
+    def abort(self, sim: Simulation, error: BaseException, result: RunResult) -> None: ...
 
 
 @dataclass
@@ -52,6 +63,8 @@ class RunResult:
     probes: dict[str, np.ndarray]
     state: ParticleState
     out_dir: Path | None = None
+    #: "completed", "interrupted" (request_stop) or "stopped" (a health check failed).
+    status: str = "completed"
 
 
 def build_geometry(config: CaseConfig, l0: float) -> ParticleState:
@@ -156,6 +169,35 @@ class Simulation:
             "dummy": self.state.count(DUMMY),
         }
         self._stats = _RunStats()
+        health = self.config.health
+        dt_min = health.dt_min
+        if dt_min is None and self.config.time.dt_fixed is None:
+            dt_min = DT_MIN_FRACTION * (self.config.time.dt_max or DT_MAX_PER_SPACING * l0)
+        max_speed = health.max_speed
+        if max_speed is None and self.config.reference_speed() > 0.0:
+            max_speed = health.speed_factor * self.config.reference_speed()
+        tank_bounds = None
+        if self.config.tank is not None:
+            tank_bounds = (np.asarray(self.config.tank.lower) - 0.5 * l0,
+                           np.asarray(self.config.tank.upper) + 0.5 * l0)
+        #: The run-time health checks with their resolved limits.
+        self.health = HealthMonitor(
+            max_speed=max_speed, dt_min=dt_min, max_lost_fraction=health.max_lost_fraction,
+            ppe_unconverged=health.ppe_unconverged,
+            max_unconverged_steps=health.max_unconverged_steps, rtol=self.config.solver.rtol,
+            max_iterations=self.config.solver.max_iterations,
+            initial_fluid=self.initial_counts["fluid"],
+            domain=(self.domain_lower, self.domain_upper), tank_bounds=tank_bounds)
+        #: Next simulated time at which the probes record (None: from the current time).
+        self.next_probe: float | None = None
+        #: The state before the step in progress (or before the last one): what a
+        #: checkpoint saves when a health check stops the run.
+        self.last_good: _checkpoint.Snapshot | None = None
+        #: The results folder this simulation was resumed from (see :meth:`resume`).
+        self.resume_dir: Path | None = None
+        #: The results writer's entries of the checkpoint it was resumed from.
+        self.resume_writer_state: dict[str, np.ndarray] = {}
+        self._stop_reason: str | None = None
 
     # -- construction helpers -------------------------------------------------
     @classmethod
@@ -172,6 +214,109 @@ class Simulation:
         """Read a TOML case file (with optional overrides) and build."""
         return cls.from_dict(load_toml(path), overrides)
 
+    @classmethod
+    def from_checkpoint(cls, path: str | Path,
+                        overrides: list[str] | dict[str, Any] | None = None,
+                        config: dict[str, Any] | None = None) -> Simulation:
+        """Rebuild a simulation from a checkpoint file, ready to continue the run.
+
+        The configuration stored in the checkpoint is used unless ``config`` (plain
+        data) is given; either may differ from it only in :data:`RESUMABLE_KEYS`
+        (``time.end_time``, ``output.*``, ``health.*``), also through ``overrides``.
+        Raises ConfigError for a missing or unreadable checkpoint or a changed
+        configuration.
+        """
+        from .io import read_checkpoint  # I/O stays out of the physics modules
+
+        path = Path(path)
+        try:
+            data = read_checkpoint(path)
+            stored = _checkpoint.checkpoint_config(data)
+        except FileNotFoundError:
+            raise ConfigError(f"checkpoint {str(path)!r} not found") from None
+        except (ValueError, KeyError) as exc:
+            raise ConfigError(f"checkpoint {str(path)!r}: {exc}") from None
+        wanted = stored if config is None else config
+        if overrides:
+            keys = (list(overrides) if isinstance(overrides, dict)
+                    else [o.split("=", 1)[0].strip() for o in overrides])
+            for key in keys:
+                if not key.startswith(RESUMABLE_KEYS):
+                    raise ConfigError(
+                        f"--set {key}: cannot change when resuming; allowed: time.end_time, "
+                        "output.*, health.*")
+            wanted = apply_overrides(wanted, overrides)
+        resolved = validate_config(wanted)
+        changed = _changed_key(to_dict(resolved), stored)
+        if changed is not None:
+            raise ConfigError(
+                f"{changed}: differs from the checkpoint's configuration; only time.end_time, "
+                "output.* and health.* may change when resuming")
+        sim = cls(resolved)
+        _checkpoint.restore(sim, data)
+        sim.resume_writer_state = {k: v for k, v in data.items() if k.startswith("writer.")}
+        return sim
+
+    @classmethod
+    def resume(cls, run_dir: str | Path, overrides: list[str] | dict[str, Any] | None = None
+               ) -> Simulation:
+        """Continue the run in results folder ``run_dir`` from its latest checkpoint.
+
+        Reads ``run_dir/config.toml`` and ``run_dir/checkpoint.npz``; :meth:`run`
+        then appends to that folder (frames, PVD, probes.csv, steps.csv) unless
+        another ``out_dir`` is given. ``overrides`` may change ``time.end_time``,
+        ``output.*`` and ``health.*``, e.g. ``["time.end_time=2.0"]``.
+        """
+        run_dir = Path(run_dir)
+        if not (run_dir / _checkpoint.CHECKPOINT_NAME).exists():
+            raise ConfigError(f"--resume {str(run_dir)!r}: no {_checkpoint.CHECKPOINT_NAME} in "
+                              "this folder (not a results folder, or the run wrote no "
+                              "checkpoint yet)")
+        config = load_toml(run_dir / "config.toml")
+        sim = cls.from_checkpoint(run_dir / _checkpoint.CHECKPOINT_NAME, overrides, config)
+        sim.resume_dir = run_dir
+        return sim
+
+    # -- checkpoints ----------------------------------------------------------------
+    def checkpoint_arrays(self, snapshot: _checkpoint.Snapshot | None = None
+                          ) -> dict[str, np.ndarray]:
+        """The checkpoint mapping of the current state (or of ``snapshot``)."""
+        snap = snapshot if snapshot is not None else _checkpoint.Snapshot.capture(self)
+        return _checkpoint.to_arrays(self, snap)
+
+    def save_checkpoint(self, path: str | Path) -> None:
+        """Write a checkpoint of the current state to ``path`` (NPZ, atomically)."""
+        from .io import write_checkpoint  # I/O stays out of the physics modules
+
+        write_checkpoint(path, self.checkpoint_arrays())
+
+    def run_state(self) -> dict[str, Any]:
+        """Run statistics, phase times, initial counts and health state (plain data)."""
+        return {
+            "stats": asdict(self._stats),
+            "phase_seconds": dict(self.timer.seconds),
+            "initial_counts": dict(self.initial_counts),
+            "health": self.health.state(),
+        }
+
+    def load_run_state(self, data: dict[str, Any]) -> None:
+        """Restore what :meth:`run_state` returned."""
+        self._stats = _RunStats(**data["stats"])
+        self.timer.seconds.clear()
+        self.timer.seconds.update(data["phase_seconds"])
+        self.initial_counts = dict(data["initial_counts"])
+        self.health.load(data["health"])
+
+    # -- stopping -------------------------------------------------------------------
+    def request_stop(self, reason: str = "stop requested") -> None:
+        """Ask a running :meth:`run` to stop after the current step (safe in signal handlers)."""
+        self._stop_reason = reason
+
+    @property
+    def stop_requested(self) -> str | None:
+        """The reason given to :meth:`request_stop`, or None."""
+        return self._stop_reason
+
     # -- stepping -----------------------------------------------------------------
     def time_step(self) -> float:
         """dt: fixed, or min(C l0 / u_max, dt_max) (section 10)."""
@@ -186,65 +331,118 @@ class Simulation:
         return dt_max
 
     def step(self, dt: float | None = None) -> StepInfo:
-        """Advance one time step; remove particles that left the domain."""
-        dt = self.time_step() if dt is None else dt
-        info = advance(self.state, self.nlist, self.scheme, dt, self.timer)
-        self.lost += remove_outside(self.state, self.domain_lower, self.domain_upper)
+        """Advance one time step; remove particles that left the domain; check health.
+
+        Without ``dt`` the adaptive step is used and checked against
+        ``health.dt_min``. Raises :class:`SimulationError` when a health check
+        fails; ``last_good`` then holds the state before this step.
+        """
+        if dt is None:
+            dt = self.time_step()
+            return self._step(dt, dt)
+        return self._step(dt, None)
+
+    def _step(self, dt: float, dt_auto: float | None) -> StepInfo:
+        self.last_good = _checkpoint.Snapshot.capture(self)
+        health = self.health
+        if dt_auto is not None:
+            health.check_dt(self.state, self.step_count, self.time, dt_auto)
+        try:
+            info = advance(self.state, self.nlist, self.scheme, dt, self.timer)
+        except NonFinitePositionError as exc:
+            # the step's intermediate positions became NaN/inf; state is still the old one
+            health.check_non_finite(self.state, self.step_count + 1, self.time + dt,
+                                    exc.indices, "position during the step (last finite "
+                                    "position given)")
+            raise
+        # before removing particles outside the domain, which would take NaN positions too
+        health.check_non_finite(self.state, self.step_count + 1, self.time + dt)
+        removed = outside_fluid(self.state, self.domain_lower, self.domain_upper)
+        removed_ids = self.state.ids[removed]
+        removed_pos = self.state.position[removed]
+        if removed_ids.size:
+            self.state.keep(~removed)
+            self.lost += int(removed_ids.size)
         self.time += dt
         self.step_count += 1
-        self._check_finite()
         self._stats.add(info, self.state.n)
+        health.check_step(self.state, self.step_count, self.time, info.converged,
+                          info.iterations, info.residual, self.lost, removed_ids, removed_pos)
         return info
-
-    def _check_finite(self) -> None:
-        bad = ~(np.isfinite(self.state.pressure) & np.isfinite(self.state.position).all(axis=1)
-                & np.isfinite(self.state.velocity).all(axis=1))
-        if bad.any():
-            ids = self.state.ids[bad][:5].tolist()
-            where = self.state.position[np.flatnonzero(bad)[0]].tolist()
-            raise SimulationError(
-                f"step {self.step_count}, t = {self.time:.6g} s: non-finite pressure, position or "
-                f"velocity at {int(bad.sum())} particles (ids {ids}, first at {where})")
 
     def run(self, end_time: float | None = None, out_dir: str | Path | None = None,
             callbacks: list[Any] | None = None, overwrite: bool = False) -> RunResult:
         """Advance to ``end_time`` (default: the configured one) and return the result.
 
-        With ``out_dir``, results (configuration, VTU frames + PVD, probe CSV,
-        summary JSON) are written there.
+        With ``out_dir``, results (configuration, VTU frames + PVD, probe CSV, steps
+        CSV, run log, checkpoint, summary JSON) are written there. A simulation made
+        by :meth:`resume` continues writing into its folder when ``out_dir`` is not
+        given.
+
+        After :meth:`request_stop` the run ends after the current step with
+        ``result.status == "interrupted"`` (outputs and a checkpoint written). A
+        failed health check calls every service's ``abort`` hook (the results writer
+        saves the last good state) and raises :class:`SimulationError`; so does a
+        KeyboardInterrupt, which is re-raised.
         """
         end = self.config.time.end_time if end_time is None else end_time
         services = list(callbacks or [])
-        if out_dir is not None:
+        target = Path(out_dir) if out_dir is not None else self.resume_dir
+        if target is not None:
             from .output import ResultsWriter  # I/O stays out of the physics modules
 
-            services.insert(0, ResultsWriter(out_dir, overwrite=overwrite))
+            resuming = (self.resume_dir is not None
+                        and target.resolve() == self.resume_dir.resolve())
+            services.insert(0, ResultsWriter(
+                target, overwrite=overwrite,
+                resume=self.resume_writer_state if resuming else None))
+        self._stop_reason = None
         for s in services:
             getattr(s, "start", lambda sim: None)(self)
         probe_dt = self.config.output.probe_interval
-        next_probe = _next_multiple(self.time, probe_dt) if self.probes.names else np.inf
-        wall_start = _time.perf_counter()
+        if self.next_probe is None:
+            self.next_probe = _next_multiple(self.time, probe_dt) if self.probes.names else np.inf
+        wall_last = _time.perf_counter()
         eps = 1e-9 * max(end, 1.0)
-        while self.time < end - eps:
-            dt = min(self.time_step(), end - self.time)
-            info = self.step(dt)
-            if self.time >= next_probe - eps:
-                self.probes.record(self.time, self.step_count, self.state)
-                next_probe = _next_multiple(self.time, probe_dt)
+        status = "completed"
+        try:
+            while self.time < end - eps:
+                if self._stop_reason is not None:
+                    status = "interrupted"
+                    break
+                dt_auto = self.time_step()
+                info = self._step(min(dt_auto, end - self.time),
+                                  dt_auto if self.config.time.dt_fixed is None else None)
+                if self.time >= self.next_probe - eps:
+                    self.probes.record(self.time, self.step_count, self.state)
+                    self.next_probe = _next_multiple(self.time, probe_dt)
+                now = _time.perf_counter()
+                self._stats.wall += now - wall_last
+                wall_last = now
+                for s in services:
+                    getattr(s, "after_step", lambda sim, info: None)(self, info)
+        except (SimulationError, KeyboardInterrupt) as exc:
+            self._stats.wall += _time.perf_counter() - wall_last
+            stopped = "stopped" if isinstance(exc, SimulationError) else "interrupted"
+            result = RunResult(self.summary(stopped), self.probes.columns(), self.state,
+                               target, stopped)
             for s in services:
-                getattr(s, "after_step", lambda sim, info: None)(self, info)
-        self._stats.wall += _time.perf_counter() - wall_start
-        result = RunResult(self.summary(), self.probes.columns(), self.state,
-                           Path(out_dir) if out_dir is not None else None)
+                getattr(s, "abort", lambda sim, error, result: None)(self, exc, result)
+            raise
+        self._stats.wall += _time.perf_counter() - wall_last
+        result = RunResult(self.summary(status), self.probes.columns(), self.state,
+                           target, status)
         for s in services:
             getattr(s, "finish", lambda sim, result: None)(self, result)
         return result
 
-    def summary(self) -> dict[str, Any]:
-        """Run summary: counts, steps, wall time, throughput, phase times, solver statistics."""
+    def summary(self, status: str = "completed") -> dict[str, Any]:
+        """Run summary: counts, steps, wall time, throughput, phase times, solver statistics,
+        health limits and events, particles through walls, and the run ``status``."""
         st = self._stats
         phases = {name: self.timer.seconds.get(name, 0.0) for name in PHASES}
         return {
+            "status": status,
             "case": self.config.name,
             "mpsflow_version": __version__,
             "python": platform.python_version(),
@@ -267,7 +465,33 @@ class Simulation:
             "ppe_unconverged_steps": st.unconverged,
             "isolated_unknowns_max": st.isolated_max,
             "neighbour_builds": self.nlist.builds,
+            "health_limits": {
+                "max_speed": self.health.max_speed, "dt_min": self.health.dt_min,
+                "max_lost_fraction": self.health.max_lost_fraction,
+                "ppe_unconverged": self.health.ppe_unconverged,
+                "max_unconverged_steps": self.health.max_unconverged_steps,
+            },
+            **self.health.report(),
         }
+
+
+def _changed_key(new: Any, old: Any, prefix: str = "") -> str | None:
+    """The first dotted key outside RESUMABLE_KEYS where ``new`` and ``old`` differ."""
+    if prefix and prefix.startswith(RESUMABLE_KEYS):
+        return None
+    if isinstance(new, dict) and isinstance(old, dict):
+        for key in sorted(set(new) | set(old)):
+            found = _changed_key(new.get(key), old.get(key), f"{prefix}{key}.")
+            if found is not None:
+                return found
+        return None
+    if isinstance(new, list) and isinstance(old, list) and len(new) == len(old):
+        for k, (a, b) in enumerate(zip(new, old, strict=True)):
+            found = _changed_key(a, b, f"{prefix}{k}.")
+            if found is not None:
+                return found
+        return None
+    return None if new == old else prefix.rstrip(".")
 
 
 def _next_multiple(t: float, interval: float) -> float:

@@ -40,7 +40,7 @@ import numpy as np
 from mpsflow.io.atomic import atomic_path, atomic_write_text
 from mpsflow.particles import ParticleState
 
-__all__ = ["FRAME_FIELDS", "frame_point_data", "read_frame", "write_frame", "write_pvd"]
+__all__ = ["FRAME_FIELDS", "frame_point_data", "read_frame", "read_pvd", "write_frame", "write_pvd"]
 
 #: Names of the point-data arrays in a frame, in file order.
 FRAME_FIELDS: tuple[str, ...] = (
@@ -146,6 +146,14 @@ def write_pvd(path: str | os.PathLike[str], frames: Sequence[tuple[float, str]])
         )
     lines += ["  </Collection>", "</VTKFile>", ""]
     atomic_write_text(path, "\n".join(lines))
+
+
+def read_pvd(path: str | os.PathLike[str]) -> list[tuple[float, Path]]:
+    """The ``(time, file)`` pairs of a PVD collection, files as paths next to the PVD file."""
+    root = ET.parse(path).getroot()
+    base = Path(path).parent
+    return [(float(ds.get("timestep", "nan")), base / ds.get("file", ""))
+            for ds in root.iter("DataSet")]
 
 
 def read_frame(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:

@@ -25,7 +25,7 @@ from .. import io
 from ..cases.hydrostatic import HEIGHT, PROBE_P, WIDTH
 from ..particles import FLUID, WALL
 from . import metrics
-from .runner import RunSpec
+from .runner import RunSpec, failure
 
 SOURCES: tuple[str, ...] = ("pnd", "bdaf", "ddaf", "sdaf")
 COLORS: dict[str, str] = {"pnd": "tab:gray", "bdaf": "tab:red", "ddaf": "tab:blue",
@@ -129,9 +129,18 @@ def spacing_of(run_dir: Path) -> float:
 
 
 def run_metrics(run_dir: Path) -> dict[str, Any]:
-    """Table row of one hydrostatic run: pressure and divergence statistics at P and the field."""
+    """Table row of one hydrostatic run: pressure and divergence statistics at P and the field.
+
+    A run that failed gets NaN metrics and its error message as ``status``.
+    """
     import json
 
+    error = failure(run_dir)
+    if error is not None:
+        row: dict[str, Any] = {k: float("nan") for k in TABLE_COLUMNS}
+        row["spacing_mm"] = 1e3 * spacing_of(run_dir)
+        row["status"] = "failed: " + error
+        return row
     summary = json.loads((run_dir / "summary.json").read_text())
     l0 = spacing_of(run_dir)
     top = HEIGHT - 0.5 * l0
@@ -168,6 +177,7 @@ def run_metrics(run_dir: Path) -> dict[str, Any]:
         "lost": summary["particles_lost"],
         "through_wall": through,
         "wall_time_s": summary["wall_time"],
+        "status": "ok",
     }
 
 
@@ -187,6 +197,7 @@ TABLE_COLUMNS: dict[str, str] = {
     "lost": "lost",
     "through_wall": "through wall",
     "wall_time_s": "wall time (s)",
+    "status": "status",
 }
 
 
@@ -343,13 +354,17 @@ def analyze_sensitivity(folders: dict[str, Path], out: Path, reduced: bool = Fal
     for label, row in rows.items():
         source, variant = label.split("-", 1)
         variants.setdefault(variant, {})[source] = row
+    failed_note = {v: [s for s, r in by.items() if r["status"] != "ok"]
+                   for v, by in variants.items()}
     lines = ["| variant | ranking by average error (best first) | ranking by noise index "
              "of p_P | paper's ranking (sdaf < ddaf < bdaf) reproduced? |", "|---|---|---|---|"]
     for variant, by_source in variants.items():
-        by_err = sorted(by_source, key=lambda s: by_source[s]["average_error_pct"])
-        by_noise = sorted(by_source, key=lambda s: by_source[s]["noise_index_p"])
+        ok = {s: r for s, r in by_source.items() if r["status"] == "ok"}
+        by_err = sorted(ok, key=lambda s: ok[s]["average_error_pct"])
+        by_noise = sorted(ok, key=lambda s: ok[s]["noise_index_p"])
         paper = [s for s in by_err if s in ("bdaf", "ddaf", "sdaf")] == ["sdaf", "ddaf", "bdaf"]
-        lines.append(f"| {variant} | {' < '.join(by_err)} | {' < '.join(by_noise)} | "
+        failed = f" (failed: {', '.join(failed_note[variant])})" if failed_note[variant] else ""
+        lines.append(f"| {variant}{failed} | {' < '.join(by_err)} | {' < '.join(by_noise)} | "
                      f"{'yes' if paper else 'no'} |")
     ranking = out / "ranking_sensitivity.md"
     io.atomic_write_text(ranking, "\n".join(lines) + "\n")

@@ -11,6 +11,7 @@ Runs go to a process pool (one numba thread per process, one process per core).
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import os
 import shutil
@@ -21,9 +22,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .. import io
 from ..cases import case_config
 from ..config import to_dict
-from ..simulation import Simulation, resolve_config
+from ..simulation import Simulation, SimulationError, resolve_config
 
 
 @dataclass(frozen=True)
@@ -39,11 +41,35 @@ class RunSpec:
         return to_dict(resolve_config(case_config(self.case, dict(self.overrides))))
 
 
+#: Written instead of summary.json when a run stopped on a SimulationError (e.g. blew up).
+FAILED_MARKER: str = "failed.json"
+
+
+def failure(run_dir: Path) -> str | None:
+    """The error message of a run that failed, or None."""
+    path = run_dir / FAILED_MARKER
+    if not path.exists():
+        return None
+    return str(json.loads(path.read_text())["error"])
+
+
 def is_finished(spec: RunSpec, run_dir: Path) -> bool:
-    """True when ``run_dir`` holds a completed run of exactly this configuration."""
+    """True when ``run_dir`` holds a completed (or definitively failed) run of this configuration.
+
+    A run that stopped on a SimulationError is a result too (the configuration is
+    unstable) and is not rerun.
+    """
     summary, config = run_dir / "summary.json", run_dir / "config.toml"
-    if not (summary.exists() and config.exists()):
+    if not config.exists():
         return False
+    if not (run_dir / FAILED_MARKER).exists():
+        if not summary.exists():
+            return False
+        try:  # an interrupted run also writes a summary; only a completed one counts
+            if json.loads(summary.read_text()).get("status", "completed") != "completed":
+                return False
+        except (OSError, ValueError):
+            return False
     try:
         return tomllib.loads(config.read_text()) == spec.resolved()
     except (OSError, tomllib.TOMLDecodeError):
@@ -62,7 +88,11 @@ def execute(spec: RunSpec, run_dir: str) -> str:
     if path.exists():
         shutil.rmtree(path)
     sim = Simulation(case_config(spec.case, dict(spec.overrides)))
-    sim.run(out_dir=path)
+    try:
+        sim.run(out_dir=path)
+    except SimulationError as exc:
+        io.write_json(path / FAILED_MARKER, {"error": str(exc), "time": sim.time,
+                                             "step": sim.step_count})
     return spec.label
 
 

@@ -1,0 +1,303 @@
+"""Run-time health checks of a simulation (the ``[health]`` options).
+
+A :class:`HealthMonitor` looks at the state after every step (and at dt before
+it) and either records a non-fatal :class:`HealthEvent` (a warning that goes
+into the summary) or raises :class:`SimulationError`, whose message is one line
+saying what happened, when (step, time) and where (particle ids, position).
+The checks:
+
+========================= ============================================================
+event kind                 trigger
+========================= ============================================================
+``non_finite``             NaN or inf in a position, velocity or pressure (fatal)
+``too_fast``               a fluid particle faster than ``health.max_speed`` (fatal)
+``dt_collapse``            the adaptive dt below ``health.dt_min`` (fatal)
+``fluid_lost``             more than ``health.max_lost_fraction`` of the initial fluid has
+                           left the domain (fatal); the first loss is a warning
+``ppe_unconverged``        the PPE solve hit ``solver.max_iterations``: a warning at the
+                           start of each run of such steps; fatal after
+                           ``health.max_unconverged_steps`` in a row when
+                           ``health.ppe_unconverged = "stop"``
+``wall_crossing``          a fluid particle beyond the centre line of the tank's first wall
+                           layer (warning, first occurrence; counted in the summary)
+========================= ============================================================
+
+The monitor never writes files; :class:`~mpsflow.simulation.Simulation` keeps the
+state before each step so that a results writer can save it when a check fails.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .particles import FLUID, ParticleState
+
+#: Most events of one kind kept in the list; later ones are only counted.
+MAX_EVENTS_PER_KIND: int = 20
+#: Default ``health.dt_min`` as a fraction of ``time.dt_max``.
+DT_MIN_FRACTION: float = 1e-3
+
+
+class SimulationError(RuntimeError):
+    """A run that cannot continue; ``str(err)`` says what happened, when and where.
+
+    ``event`` is the :class:`HealthEvent` behind it (None for errors raised elsewhere).
+    """
+
+    def __init__(self, message: str, event: HealthEvent | None = None) -> None:
+        super().__init__(message)
+        self.event = event
+
+
+@dataclass
+class HealthEvent:
+    """One health finding: what (``kind``), when (``step``, ``time``) and where."""
+
+    kind: str
+    step: int
+    time: float
+    message: str
+    fatal: bool = False
+    ids: list[int] = field(default_factory=list)
+    position: list[float] | None = None
+    value: float | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain data for the summary JSON."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> HealthEvent:
+        """Inverse of :meth:`as_dict`."""
+        return cls(**data)
+
+
+def _vec(x: np.ndarray) -> list[float]:
+    return [float(f"{v:.6g}") for v in np.asarray(x, float).tolist()]
+
+
+def _when(step: int, time: float) -> str:
+    return f"step {step}, t = {time:.6g} s"
+
+
+class HealthMonitor:
+    """Applies the health checks of a resolved configuration to a running simulation.
+
+    ``max_speed`` (m/s) and ``dt_min`` (s) are the resolved limits (None switches a
+    check off); ``initial_fluid`` is the fluid count the lost fraction refers to;
+    ``tank_bounds`` are the centre lines of the tank's first wall layers (lower,
+    upper; the top is open) or None without a tank.
+    """
+
+    def __init__(self, *, max_speed: float | None, dt_min: float | None,
+                 max_lost_fraction: float, ppe_unconverged: str, max_unconverged_steps: int,
+                 rtol: float, max_iterations: int, initial_fluid: int,
+                 domain: tuple[np.ndarray, np.ndarray],
+                 tank_bounds: tuple[np.ndarray, np.ndarray] | None) -> None:
+        self.max_speed = max_speed
+        self.dt_min = dt_min
+        self.max_lost_fraction = max_lost_fraction
+        self.ppe_unconverged = ppe_unconverged
+        self.max_unconverged_steps = max_unconverged_steps
+        self.rtol = rtol
+        self.max_iterations = max_iterations
+        self.initial_fluid = initial_fluid
+        self.domain = domain
+        self.tank_bounds = tank_bounds
+        self.events: list[HealthEvent] = []
+        self.suppressed: dict[str, int] = {}
+        self.unconverged_streak = 0
+        self.crossed_ids: set[int] = set()
+        self.crossed_now = 0
+
+    # -- state for checkpoints ------------------------------------------------------
+    def state(self) -> dict[str, Any]:
+        """Everything the monitor accumulated (JSON-serialisable), for a checkpoint."""
+        return {
+            "events": [e.as_dict() for e in self.events],
+            "suppressed": dict(self.suppressed),
+            "unconverged_streak": self.unconverged_streak,
+            "crossed_ids": sorted(self.crossed_ids),
+            "crossed_now": self.crossed_now,
+        }
+
+    def load(self, data: dict[str, Any]) -> None:
+        """Restore what :meth:`state` returned."""
+        self.events = [HealthEvent.from_dict(e) for e in data["events"]]
+        self.suppressed = dict(data["suppressed"])
+        self.unconverged_streak = int(data["unconverged_streak"])
+        self.crossed_ids = {int(i) for i in data["crossed_ids"]}
+        self.crossed_now = int(data["crossed_now"])
+
+    # -- events -------------------------------------------------------------------------
+    def _record(self, event: HealthEvent) -> HealthEvent:
+        same = sum(1 for e in self.events if e.kind == event.kind)
+        if event.fatal or same < MAX_EVENTS_PER_KIND:
+            self.events.append(event)
+        else:
+            self.suppressed[event.kind] = self.suppressed.get(event.kind, 0) + 1
+        return event
+
+    def _fail(self, event: HealthEvent) -> None:
+        self._record(event)
+        raise SimulationError(event.message, event)
+
+    def warnings(self) -> list[HealthEvent]:
+        """The non-fatal events so far."""
+        return [e for e in self.events if not e.fatal]
+
+    # -- checks ---------------------------------------------------------------------------
+    def check_dt(self, state: ParticleState, step: int, time: float, dt: float) -> None:
+        """Before step ``step + 1`` (at ``time``): the adaptive ``dt`` must not fall below
+        ``dt_min``."""
+        if self.dt_min is None or dt >= self.dt_min:
+            return
+        speed = _speeds(state)
+        k = int(np.argmax(speed)) if speed.size else -1
+        where = ""
+        ids: list[int] = []
+        pos = None
+        if k >= 0:
+            ids, pos = [int(state.ids[k])], _vec(state.position[k])
+            where = f" (fastest particle id {ids[0]} at {pos}, {speed[k]:.4g} m/s)"
+        self._fail(HealthEvent(
+            "dt_collapse", step + 1, time,
+            f"{_when(step + 1, time)}: adaptive dt = {dt:.3g} s fell below health.dt_min = "
+            f"{self.dt_min:.3g} s{where}", True, ids, pos, float(dt)))
+
+    def check_non_finite(self, state: ParticleState, step: int, time: float,
+                         bad: np.ndarray | None = None, what: str = "pressure, position or "
+                         "velocity") -> None:
+        """NaN or inf in pressure, position or velocity (``bad``: indices found elsewhere)."""
+        if bad is None:
+            mask = ~(np.isfinite(state.pressure) & np.isfinite(state.position).all(axis=1)
+                     & np.isfinite(state.velocity).all(axis=1))
+            if not mask.any():
+                return
+            bad = np.flatnonzero(mask)
+        ids = state.ids[bad][:5].tolist()
+        pos = _vec(state.position[bad[0]])
+        self._fail(HealthEvent(
+            "non_finite", step, time,
+            f"{_when(step, time)}: non-finite {what} at {bad.size} particles "
+            f"(ids {ids}, first at {pos})", True, [int(i) for i in ids], pos))
+
+    def check_step(self, state: ParticleState, step: int, time: float, converged: bool,
+                   iterations: int, residual: float, lost: int,
+                   removed_ids: np.ndarray, removed_positions: np.ndarray) -> None:
+        """After a step: speed, PPE convergence, fluid loss, wall crossings."""
+        self._check_speed(state, step, time)
+        self._check_ppe(step, time, converged, iterations, residual)
+        self._check_lost(step, time, lost, removed_ids, removed_positions)
+        self._check_walls(state, step, time)
+
+    def _check_speed(self, state: ParticleState, step: int, time: float) -> None:
+        if self.max_speed is None:
+            return
+        speed = _speeds(state)
+        fast = speed > self.max_speed
+        if not fast.any():
+            return
+        order = np.flatnonzero(fast)[np.argsort(-speed[fast], kind="stable")]
+        fluid_index = np.flatnonzero(state.kind == FLUID)
+        top = fluid_index[order]
+        ids = [int(i) for i in state.ids[top][:5]]
+        pos = _vec(state.position[top[0]])
+        self._fail(HealthEvent(
+            "too_fast", step, time,
+            f"{_when(step, time)}: fluid speed {speed[order[0]]:.4g} m/s exceeds "
+            f"health.max_speed = {self.max_speed:.4g} m/s at {int(fast.sum())} particles "
+            f"(ids {ids}, fastest at {pos})", True, ids, pos, float(speed[order[0]])))
+
+    def _check_ppe(self, step: int, time: float, converged: bool, iterations: int,
+                   residual: float) -> None:
+        if converged:
+            self.unconverged_streak = 0
+            return
+        self.unconverged_streak += 1
+        detail = (f"{iterations} iterations (solver.max_iterations = {self.max_iterations}), "
+                  f"residual {residual:.3g} > solver.rtol = {self.rtol:.3g}")
+        if self.ppe_unconverged == "stop" and (
+                self.unconverged_streak >= self.max_unconverged_steps):
+            self._fail(HealthEvent(
+                "ppe_unconverged", step, time,
+                f"{_when(step, time)}: the PPE did not converge in "
+                f"{self.unconverged_streak} consecutive steps (health.max_unconverged_steps = "
+                f"{self.max_unconverged_steps}); last solve: {detail}", True,
+                value=float(residual)))
+        if self.unconverged_streak == 1:
+            self._record(HealthEvent(
+                "ppe_unconverged", step, time,
+                f"{_when(step, time)}: the PPE did not converge: {detail}",
+                value=float(residual)))
+
+    def _check_lost(self, step: int, time: float, lost: int, removed_ids: np.ndarray,
+                    removed_positions: np.ndarray) -> None:
+        if removed_ids.size == 0:
+            return
+        lower, upper = self.domain
+        box = f"{_vec(lower)}..{_vec(upper)}"
+        ids = [int(i) for i in removed_ids[:5]]
+        pos = _vec(removed_positions[0])
+        fraction = lost / self.initial_fluid if self.initial_fluid else 0.0
+        if fraction > self.max_lost_fraction:
+            self._fail(HealthEvent(
+                "fluid_lost", step, time,
+                f"{_when(step, time)}: {lost} of {self.initial_fluid} fluid particles "
+                f"({100 * fraction:.3g} %) have left the domain {box}; allowed: "
+                f"health.max_lost_fraction = {self.max_lost_fraction:g} (last ids {ids}, "
+                f"at {pos})", True, ids, pos, float(fraction)))
+        if lost == removed_ids.size:  # the first loss of the run
+            self._record(HealthEvent(
+                "fluid_lost", step, time,
+                f"{_when(step, time)}: {removed_ids.size} fluid particles left the domain "
+                f"{box} (ids {ids}, first at {pos})", False, ids, pos, float(fraction)))
+
+    def _check_walls(self, state: ParticleState, step: int, time: float) -> None:
+        mask = self.beyond_walls(state)
+        self.crossed_now = int(mask.sum())
+        if not self.crossed_now:
+            return
+        ids = state.ids[mask]
+        new = [int(i) for i in ids if int(i) not in self.crossed_ids]
+        if not new:
+            return
+        first_run = not self.crossed_ids
+        self.crossed_ids.update(new)
+        if first_run:
+            k = np.flatnonzero(mask)[0]
+            self._record(HealthEvent(
+                "wall_crossing", step, time,
+                f"{_when(step, time)}: {len(new)} fluid particles passed the centre line of "
+                f"the tank's first wall layer (ids {new[:5]}, first at "
+                f"{_vec(state.position[k])})", False, new[:5], _vec(state.position[k])))
+
+    def beyond_walls(self, state: ParticleState) -> np.ndarray:
+        """Mask of fluid particles beyond the centre line of the tank's first wall layer."""
+        if self.tank_bounds is None:
+            return np.zeros(state.n, dtype=bool)
+        lower, upper = self.tank_bounds
+        pos = state.position
+        inside = (pos >= lower).all(axis=1) & (pos[:, :-1] <= upper[:-1]).all(axis=1)
+        return (state.kind == FLUID) & ~inside
+
+    def report(self) -> dict[str, Any]:
+        """Summary entries: the event list, suppressed counts and wall crossings."""
+        return {
+            "health_events": [e.as_dict() for e in self.events],
+            "health_events_suppressed": dict(self.suppressed),
+            "particles_through_walls": {
+                "now": self.crossed_now,
+                "ever": len(self.crossed_ids),
+                "ids": sorted(self.crossed_ids)[:20],
+            },
+        }
+
+
+def _speeds(state: ParticleState) -> np.ndarray:
+    """Speeds of the fluid particles (in fluid order)."""
+    v = state.velocity[state.kind == FLUID]
+    return np.sqrt(np.einsum("ij,ij->i", v, v))

@@ -1,0 +1,278 @@
+"""Checkpoints, resume and interruption.
+
+* A run stopped at a checkpoint and resumed gives the probe series, step table, frames
+  and final state of an uninterrupted run, bit for bit (1 numba thread).
+* SIGTERM finishes the step, writes a checkpoint and exits with 130; ``--resume`` continues.
+* SIGKILL at a random moment leaves only complete, readable files.
+* The same configuration and thread count gives the same results.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import meshio
+import numba
+import numpy as np
+import pytest
+
+import mpsflow.cases as cases
+from mpsflow.checkpoint import CHECKPOINT_NAME, FORMAT
+from mpsflow.config import ConfigError
+from mpsflow.io import read_checkpoint, read_csv, read_pvd, write_checkpoint
+from mpsflow.simulation import Simulation
+
+#: A dam break coarse enough for about a millisecond per step, long enough for the
+#: neighbour list to be rebuilt many times after the checkpoint.
+RUN = {"spacing": 0.02, "end_time": 0.15, "output__frame_interval": 0.01,
+       "output__checkpoint_interval": 0.0, "output__probe_interval": 0.0}
+STOP_STEP = 263
+
+
+@pytest.fixture
+def one_thread():
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(before)
+
+
+class StopAt:
+    """Callback that asks the run to stop after step ``step``."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def after_step(self, sim: Simulation, info) -> None:
+        if sim.step_count == self.step:
+            sim.request_stop("test")
+
+
+def same_state(a: Simulation, b: Simulation) -> None:
+    for name, value in a.state.arrays().items():
+        assert np.array_equal(value, b.state.arrays()[name]), name
+
+
+def same_files(a: Path, b: Path) -> None:
+    for name in ("probes.csv", "steps.csv", "run.pvd"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    frames_a = sorted(p.name for p in (a / "frames").iterdir())
+    assert frames_a == sorted(p.name for p in (b / "frames").iterdir())
+    for name in frames_a:
+        assert (a / "frames" / name).read_bytes() == (b / "frames" / name).read_bytes(), name
+
+
+def test_resumed_run_equals_uninterrupted_run_bit_for_bit(tmp_path: Path, one_thread) -> None:
+    straight = cases.dam_break(**RUN)
+    expected = straight.run(out_dir=tmp_path / "a")
+    interrupted = cases.dam_break(**RUN)
+    part = interrupted.run(out_dir=tmp_path / "b", callbacks=[StopAt(STOP_STEP)])
+    assert part.status == "interrupted" and interrupted.step_count == STOP_STEP
+    summary = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    assert summary["resume"] == f"mpsflow run --resume {tmp_path / 'b'}"
+
+    resumed = Simulation.resume(tmp_path / "b")
+    assert (resumed.step_count, resumed.time) == (STOP_STEP, interrupted.time)
+    builds_at_checkpoint = resumed.nlist.builds
+    result = resumed.run()
+    assert result.status == "completed"
+    assert resumed.nlist.builds > builds_at_checkpoint + 3  # rebuilt after the checkpoint
+    assert resumed.step_count == straight.step_count
+    same_state(straight, resumed)
+    for name, column in expected.probes.items():
+        assert np.array_equal(column, result.probes[name]), name
+    same_files(tmp_path / "a", tmp_path / "b")
+    for key in ("steps", "simulated_time", "neighbour_builds", "ppe_iterations_max",
+                "dt_min", "particles_lost", "health_events"):
+        assert result.summary[key] == expected.summary[key], key
+
+    # the Python API: a Simulation from the checkpoint file continues in memory
+    again = Simulation.from_checkpoint(tmp_path / "a" / CHECKPOINT_NAME,
+                                       ["time.end_time=0.2"])
+    assert again.step_count == straight.step_count
+    straight.run(end_time=0.2)
+    again.run()
+    same_state(straight, again)
+
+
+def test_a_finished_run_is_extended_by_resuming_with_a_later_end_time(
+        tmp_path: Path, one_thread) -> None:
+    short = {**RUN, "end_time": 0.05}
+    straight = cases.dam_break(**RUN)
+    straight.run(out_dir=tmp_path / "a")
+    cases.dam_break(**short).run(out_dir=tmp_path / "b")
+    resumed = Simulation.resume(tmp_path / "b", ["time.end_time=0.15"])
+    resumed.run()
+    same_state(straight, resumed)
+    same_files(tmp_path / "a", tmp_path / "b")
+    config = tomllib.loads((tmp_path / "b" / "config.toml").read_text())
+    assert config["time"]["end_time"] == 0.15
+    log = (tmp_path / "b" / "run.log").read_text()
+    assert "resumed from checkpoint.npz at step 250" in log
+
+
+def test_a_hard_interrupt_leaves_a_consistent_checkpoint(tmp_path: Path, one_thread) -> None:
+    short = {**RUN, "end_time": 0.03, "output__frame_interval": 0.002}
+
+    class Abort:
+        def after_step(self, sim: Simulation, info) -> None:
+            if sim.step_count == 40:  # after the results writer handled step 40
+                raise KeyboardInterrupt
+
+    straight = cases.dam_break(**short)
+    straight.run(out_dir=tmp_path / "a")
+    with pytest.raises(KeyboardInterrupt):
+        cases.dam_break(**short).run(out_dir=tmp_path / "b", callbacks=[Abort()])
+    summary = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    assert int(read_checkpoint(tmp_path / "b" / CHECKPOINT_NAME)["step"]) == 40
+    assert read_csv(tmp_path / "b" / "steps.csv")["step"].tolist() == list(range(1, 41))
+    resumed = Simulation.resume(tmp_path / "b")
+    resumed.run()
+    same_state(straight, resumed)
+    same_files(tmp_path / "a", tmp_path / "b")
+
+
+def test_resume_refuses_other_physics_and_missing_checkpoints(tmp_path: Path) -> None:
+    cases.hydrostatic(spacing=0.02, end_time=0.002).run(out_dir=tmp_path / "r")
+    with pytest.raises(ConfigError, match="--set numerics.source: cannot change when resuming"):
+        Simulation.resume(tmp_path / "r", ["numerics.source=ddaf"])
+    config = tmp_path / "r" / "config.toml"
+    config.write_text(config.read_text().replace('source = "sdaf"', 'source = "bdaf"'))
+    with pytest.raises(ConfigError, match="numerics.source: differs from the checkpoint"):
+        Simulation.resume(tmp_path / "r")
+    with pytest.raises(ConfigError, match="no checkpoint.npz in this folder"):
+        Simulation.resume(tmp_path)
+    (tmp_path / "bad.npz").write_bytes(b"not a zip file")
+    with pytest.raises(ConfigError, match="not a readable checkpoint"):
+        Simulation.from_checkpoint(tmp_path / "bad.npz")
+
+
+def test_checkpoint_file_round_trip(tmp_path: Path) -> None:
+    sim = cases.hydrostatic(spacing=0.02, end_time=0.002)
+    sim.run()
+    sim.save_checkpoint(tmp_path / "c.npz")
+    data = read_checkpoint(tmp_path / "c.npz")
+    assert str(data["format"]) == FORMAT
+    assert int(data["step"]) == sim.step_count
+    assert np.array_equal(data["state.pressure"], sim.state.pressure)  # the PPE warm start
+    write_checkpoint(tmp_path / "d.npz", data)
+    again = read_checkpoint(tmp_path / "d.npz")
+    assert all(np.array_equal(again[k], v) for k, v in data.items())
+    assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
+
+
+def test_same_configuration_gives_the_same_results() -> None:
+    # default (multi-threaded) numba: every parallel loop writes per particle, no reductions
+    first = cases.dam_break(spacing=0.02, end_time=0.02)
+    second = cases.dam_break(spacing=0.02, end_time=0.02)
+    a, b = first.run(), second.run()
+    same_state(first, second)
+    assert all(np.array_equal(a.probes[k], b.probes[k]) for k in a.probes)
+
+
+# ----------------------------------------------------------------------- processes
+
+def cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "mpsflow.cli", *args]
+
+
+ENV = {**os.environ, "NUMBA_NUM_THREADS": "1"}
+LONG = ["run", "dam-break", "--set", "particles.spacing=0.02", "--set", "time.end_time=0.15",
+        "--set", "output.frame_interval=0.01", "--set", "output.checkpoint_interval=0.05",
+        "--set", "output.probe_interval=0.0", "--quiet"]
+
+
+def wait_for_frames(folder: Path, count: int, proc: subprocess.Popen, timeout: float = 120
+                    ) -> None:
+    deadline = time.monotonic() + timeout
+    while len(list((folder / "frames").glob("frame_*.vtu"))) < count:
+        assert proc.poll() is None, "the run ended before it could be interrupted"
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+
+
+def test_sigterm_writes_a_checkpoint_and_resume_matches_a_straight_run(tmp_path: Path) -> None:
+    straight = subprocess.run(cli(*LONG, "--out", str(tmp_path / "a")), env=ENV,
+                              capture_output=True, text=True, timeout=300)
+    assert straight.returncode == 0, straight.stderr
+    out = tmp_path / "b"
+    proc = subprocess.Popen(cli(*LONG, "--out", str(out)), env=ENV, stderr=subprocess.PIPE,
+                            text=True)
+    wait_for_frames(out, 4, proc)
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("interrupted (SIGTERM) at step "), stderr
+    assert lines[0].endswith(f"resume with: mpsflow run --resume {out}")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    step = int(read_checkpoint(out / CHECKPOINT_NAME)["step"])
+    assert step == summary["steps"]
+    resumed = subprocess.run(cli("run", "--resume", str(out), "--quiet"), env=ENV,
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    same_files(tmp_path / "a", out)
+
+
+def check_complete(folder: Path) -> None:
+    """Every result file is complete: VTU, PVD, CSV, NPZ, JSON and TOML all read back."""
+    files = [p for p in folder.rglob("*") if p.is_file() and ".tmp-" not in p.name]
+    assert files
+    for path in files:
+        if path.suffix == ".vtu":
+            mesh = meshio.read(path)
+            assert mesh.points.shape[0] > 0 and "pressure" in mesh.point_data, path
+        elif path.suffix == ".pvd":
+            for _, frame in read_pvd(path):
+                assert frame.exists(), frame
+        elif path.suffix == ".csv":
+            table = read_csv(path)
+            assert len({len(c) for c in table.values()}) == 1, path
+        elif path.suffix == ".npz":
+            data = read_checkpoint(path)
+            assert str(data["format"]) == FORMAT
+            assert data["state.position"].shape[0] == data["state.pressure"].shape[0]
+        elif path.suffix == ".json":
+            json.loads(path.read_text())
+        elif path.suffix == ".toml":
+            tomllib.loads(path.read_text())
+
+
+def test_sigkill_at_a_random_moment_leaves_complete_files(tmp_path: Path) -> None:
+    seed = random.randrange(1_000_000)
+    delay = random.Random(seed).uniform(0.0, 1.0)
+    out = tmp_path / "k"
+    args = ["run", "hydrostatic", "--set", "particles.spacing=0.02", "--set",
+            "time.end_time=1.0", "--set", "output.frame_interval=0.001", "--set",
+            "output.checkpoint_interval=0.002", "--set", "output.probe_interval=0.0",
+            "--quiet", "--out", str(out)]
+    proc = subprocess.Popen(cli(*args), env=ENV, stderr=subprocess.DEVNULL)
+    wait_for_frames(out, 2, proc)
+    time.sleep(delay)
+    proc.kill()
+    proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL, f"seed {seed}"
+    check_complete(out)
+    # the folder resumes from its checkpoint and stays consistent
+    t_checkpoint = float(read_checkpoint(out / CHECKPOINT_NAME)["time"])
+    resumed = subprocess.run(
+        cli("run", "--resume", str(out), "--set", f"time.end_time={t_checkpoint + 0.01!r}",
+            "--quiet"), env=ENV, capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, (seed, resumed.stderr)
+    check_complete(out)
+    assert not [p for p in out.rglob("*") if ".tmp-" in p.name]
+    steps = read_csv(out / "steps.csv")["step"]
+    assert steps.tolist() == list(range(1, steps[-1] + 1)), f"seed {seed}"
+    frames = read_pvd(out / "run.pvd")
+    assert sorted(p.name for p in (out / "frames").iterdir()) == [p.name for _, p in frames]

@@ -1,0 +1,195 @@
+"""Run-time health checks: each failure stops in one line (what, when, where) and saves the
+last good state; warnings and wall crossings go into the summary."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import mpsflow.cases as cases
+import mpsflow.simulation as simulation
+from mpsflow.checkpoint import CHECKPOINT_NAME
+from mpsflow.io import read_checkpoint, read_csv
+from mpsflow.particles import FLUID
+from mpsflow.simulation import Simulation, SimulationError
+
+#: Coarse, short runs (a few hundred particles).
+COARSE = {"spacing": 0.02, "output__frame_interval": 0.004}
+
+
+def fault_after(monkeypatch: pytest.MonkeyPatch, step: int, fault, before: bool = False
+                ) -> None:
+    """Make ``fault(state)`` corrupt the state at the end of step ``step`` (1-based), or at
+    its start (inside the step, after the simulation kept its last good state)."""
+    real = simulation.advance
+    calls = {"n": 0}
+
+    def advance(state, *args, **kwargs):
+        calls["n"] += 1
+        if before and calls["n"] == step:
+            fault(state)
+        info = real(state, *args, **kwargs)
+        if not before and calls["n"] == step:
+            fault(state)
+        return info
+
+    monkeypatch.setattr(simulation, "advance", advance)
+
+
+def stopped_run(sim: Simulation, out: Path) -> SimulationError:
+    with pytest.raises(SimulationError) as err:
+        sim.run(out_dir=out)
+    return err.value
+
+
+def check_saved(out: Path, message: str, kind: str, last_good_step: int) -> dict:
+    """summary.json records the fatal event; checkpoint.npz holds the finite state before."""
+    assert "\n" not in message
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "stopped"
+    assert summary["stop_reason"] == message
+    fatal = [e for e in summary["health_events"] if e["fatal"]]
+    assert [e["kind"] for e in fatal] == [kind]
+    data = read_checkpoint(out / CHECKPOINT_NAME)
+    assert int(data["step"]) == last_good_step
+    for name in ("state.position", "state.velocity", "state.pressure"):
+        assert np.isfinite(data[name]).all()
+    steps = read_csv(out / "steps.csv")
+    assert steps["step"].tolist() == list(range(1, last_good_step + 1))
+    assert "stopped: " + message in (out / "run.log").read_text()
+    return summary
+
+
+def test_non_finite_pressure_stops_with_ids_and_saves_last_good_state(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    sim = cases.hydrostatic(end_time=0.02, **COARSE)
+    victim = int(np.flatnonzero(sim.state.kind == FLUID)[7])
+    vid = int(sim.state.ids[victim])
+    fault_after(monkeypatch, 12, lambda s: s.pressure.__setitem__(victim, np.nan))
+    err = stopped_run(sim, tmp_path / "r")
+    message = str(err)
+    assert message.startswith("step 12, t = 0.0024 s: non-finite pressure, position or velocity"
+                              " at 1 particles")
+    assert f"ids [{vid}]" in message and "first at [" in message
+    assert err.event is not None and err.event.ids == [vid]
+    check_saved(tmp_path / "r", message, "non_finite", 11)
+
+
+@pytest.mark.filterwarnings("ignore:invalid value encountered")
+def test_nan_position_during_the_step_is_caught(monkeypatch: pytest.MonkeyPatch) -> None:
+    sim = cases.hydrostatic(end_time=0.02, **COARSE)
+    victim = int(np.flatnonzero(sim.state.kind == FLUID)[0])
+    vid = int(sim.state.ids[victim])
+    fault_after(monkeypatch, 6, lambda s: s.velocity.__setitem__(victim, np.inf), before=True)
+    with pytest.raises(SimulationError, match=r"^step 6, t = 0.0012 s: non-finite position "
+                       r"during the step \(last finite position given\) at \d+ particles "
+                       rf"\(ids \[{vid}, "):
+        sim.run()
+    assert sim.last_good is not None and sim.last_good.step == 5
+
+
+def test_too_fast_particle_stops_and_the_run_resumes_with_a_higher_limit(tmp_path: Path) -> None:
+    out = tmp_path / "db"
+    sim = cases.dam_break(end_time=0.03, health__max_speed=0.3, **COARSE)
+    err = stopped_run(sim, out)
+    message = str(err)
+    assert "fluid speed" in message and "exceeds health.max_speed = 0.3 m/s" in message
+    assert "(ids [" in message and "fastest at [" in message
+    step = int(message.split(",")[0].split()[1])
+    check_saved(out, message, "too_fast", step - 1)
+    # resume from the saved state with a higher limit: the run completes in the same folder
+    resumed = Simulation.resume(out, ["health.max_speed=10.0"])
+    assert resumed.step_count == step - 1
+    result = resumed.run()
+    assert result.status == "completed" and resumed.time == pytest.approx(0.03)
+    steps = read_csv(out / "steps.csv")
+    assert steps["step"].tolist() == list(range(1, resumed.step_count + 1))
+
+
+def test_dt_below_floor_stops_before_the_step(tmp_path: Path) -> None:
+    # dt_max = 2e-4 s at l0 = 0.02 m; a floor above the first adaptive dt that drops below it
+    sim = cases.dam_break(end_time=0.05, health__dt_min=1.5e-4, time__courant=0.001, **COARSE)
+    err = stopped_run(sim, tmp_path / "r")
+    message = str(err)
+    assert "adaptive dt = " in message and "fell below health.dt_min = 0.00015 s" in message
+    assert "fastest particle id" in message
+    step = int(message.split(",")[0].split()[1])  # the step that would have been made
+    check_saved(tmp_path / "r", message, "dt_collapse", step - 1)
+
+
+def test_ppe_not_converging_stops_or_warns(tmp_path: Path) -> None:
+    stop = cases.hydrostatic(end_time=0.01, solver__max_iterations=2,
+                             health__max_unconverged_steps=3, **COARSE)
+    err = stopped_run(stop, tmp_path / "stop")
+    assert str(err).startswith("step 3, t = 0.0006 s: the PPE did not converge in 3 consecutive "
+                               "steps (health.max_unconverged_steps = 3); last solve: 2 "
+                               "iterations (solver.max_iterations = 2), residual")
+    check_saved(tmp_path / "stop", str(err), "ppe_unconverged", 2)
+    warn = cases.hydrostatic(end_time=0.002, solver__max_iterations=2,
+                             health__ppe_unconverged="warn", **COARSE)
+    result = warn.run()
+    assert result.status == "completed"
+    assert result.summary["ppe_unconverged_steps"] == warn.step_count == 10
+    events = result.summary["health_events"]
+    assert [(e["kind"], e["step"], e["fatal"]) for e in events] == [("ppe_unconverged", 1, False)]
+
+
+def test_losing_fluid_through_the_domain_boundary_stops() -> None:
+    # a free-falling block with no tank, in a domain 1 cm deeper than the block
+    sim = Simulation.from_dict({
+        "name": "drop", "particles": {"spacing": 0.02},
+        "fluid": [{"lower": [0.0, 0.1], "upper": [0.1, 0.2]}],
+        "domain": {"lower": [-0.1, 0.09], "upper": [0.2, 0.3]},
+        "time": {"end_time": 0.2},
+    })
+    with pytest.raises(SimulationError, match=r"^step \d+, t = [\d.]+ s: 5 of 25 fluid particles "
+                       r"\(20 %\) have left the domain \[-0.1, 0.09\]..\[0.2, 0.3\]; allowed: "
+                       r"health.max_lost_fraction = 0.1 \(last ids \[0, 5, 10, 15, 20\], at \["):
+        sim.run()
+    # with a looser limit the same run goes on, and the first loss is a warning
+    sim = Simulation.from_dict({
+        "name": "drop", "particles": {"spacing": 0.02},
+        "fluid": [{"lower": [0.0, 0.1], "upper": [0.1, 0.2]}],
+        "domain": {"lower": [-0.1, 0.09], "upper": [0.2, 0.3]},
+        "time": {"end_time": 0.07}, "health": {"max_lost_fraction": 1.0},
+    })
+    result = sim.run()
+    lost = [e for e in result.summary["health_events"] if e["kind"] == "fluid_lost"]
+    assert len(lost) == 1 and not lost[0]["fatal"] and sim.lost > 0
+
+
+def test_wall_crossing_is_reported_in_the_summary(monkeypatch: pytest.MonkeyPatch) -> None:
+    sim = cases.hydrostatic(end_time=0.004, **COARSE)
+    victim = int(np.flatnonzero(sim.state.kind == FLUID)[0])
+    vid = int(sim.state.ids[victim])
+
+    def push_through_left_wall(state):
+        state.position[victim, 0] = -1.5 * sim.spacing  # behind the first wall layer's centre
+
+    fault_after(monkeypatch, 4, push_through_left_wall)
+    result = sim.run()
+    walls = result.summary["particles_through_walls"]
+    assert walls["ever"] == 1 and walls["ids"] == [vid]
+    events = [e for e in result.summary["health_events"] if e["kind"] == "wall_crossing"]
+    assert len(events) == 1 and events[0]["step"] == 4 and events[0]["ids"] == [vid]
+
+
+def test_cli_health_stop_is_one_line_with_status_3(tmp_path: Path) -> None:
+    out = tmp_path / "r"
+    proc = subprocess.run(
+        [sys.executable, "-m", "mpsflow.cli", "run", "dam-break", "--set",
+         "particles.spacing=0.02", "--set", "time.end_time=0.03", "--set",
+         "health.max_speed=0.3", "--quiet", "--out", str(out)],
+        capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 3, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("error: step ")
+    assert "exceeds health.max_speed" in lines[0]
+    assert f"saved: mpsflow run --resume {out}" in lines[0]
+    assert (out / CHECKPOINT_NAME).exists()
