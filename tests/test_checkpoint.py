@@ -147,7 +147,7 @@ def test_resume_refuses_other_physics_and_missing_checkpoints(tmp_path: Path) ->
     with pytest.raises(ConfigError, match="--set numerics.source: cannot change when resuming"):
         Simulation.resume(tmp_path / "r", ["numerics.source=ddaf"])
     config = tmp_path / "r" / "config.toml"
-    config.write_text(config.read_text().replace('source = "sdaf"', 'source = "bdaf"'))
+    config.write_text(config.read_text().replace('source = "ddaf"', 'source = "bdaf"'))
     with pytest.raises(ConfigError, match="numerics.source: differs from the checkpoint"):
         Simulation.resume(tmp_path / "r")
     with pytest.raises(ConfigError, match="no checkpoint.npz in this folder"):

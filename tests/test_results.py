@@ -75,7 +75,7 @@ def test_info_prints_the_summary(run_dir: Path) -> None:
     result = CliRunner().invoke(main, ["info", str(run_dir)])
     assert result.exit_code == 0, result.output
     text = result.output
-    for expected in ("status:     completed", "case:       dam-break (source sdaf",
+    for expected in ("status:     completed", "case:       dam-break (source ddaf",
                      "spacing:    0.02 m", "steps:      250 to t = 0.05 s", "particle-steps/s",
                      "health:     0 events"):
         assert expected in text, text
@@ -86,7 +86,7 @@ def test_info_prints_the_summary(run_dir: Path) -> None:
 def test_run_log_holds_versions_configuration_and_frames(run_dir: Path) -> None:
     log = (run_dir / "run.log").read_text()
     for expected in ("mpsflow 0.1.0", "numpy ", "numba ", "scipy ", "platform ",
-                     "case dam-break: source sdaf", "l0 = 0.02 m", "health: max_speed",
+                     "case dam-break: source ddaf", "l0 = 0.02 m", "health: max_speed",
                      "completed: 250 steps"):
         assert expected in log, expected
     frames = [line for line in log.splitlines() if " frame " in line]

@@ -107,7 +107,7 @@ class Domain(_Model):
 class Numerics(_Model):
     """Discretisation choices (lengths in units of l0)."""
 
-    source: str = Field("sdaf", description="PPE source term: " + ", ".join(source_names()))
+    source: str = Field("ddaf", description="PPE source term: " + ", ".join(source_names()))
     laplacian: Literal["sph", "mps"] = Field("sph", description="Laplacian in the PPE")
     density_model: Literal["summation", "constant", "pnd"] = Field(
         "summation", description="density in the SPH sums")
