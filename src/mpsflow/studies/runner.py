@@ -24,7 +24,7 @@ from typing import Any
 
 from .. import io
 from ..cases import case_config
-from ..config import to_dict
+from ..config import ConfigError, to_dict, validate_config
 from ..simulation import Simulation, SimulationError, resolve_config
 
 
@@ -70,10 +70,11 @@ def is_finished(spec: RunSpec, run_dir: Path) -> bool:
                 return False
         except (OSError, ValueError):
             return False
-    try:
-        return tomllib.loads(config.read_text()) == spec.resolved()
-    except (OSError, tomllib.TOMLDecodeError):
+    try:  # compared as validated configurations, so options added later take their defaults
+        stored = to_dict(validate_config(tomllib.loads(config.read_text())))
+    except (OSError, tomllib.TOMLDecodeError, ConfigError):
         return False
+    return stored == spec.resolved()
 
 
 def _init_worker() -> None:
