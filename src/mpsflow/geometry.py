@@ -48,13 +48,24 @@ class FluidBlock:
 
 
 @dataclass(frozen=True)
-class Tank:
-    """An open-top tank with inner box [lower, upper]; the walls rise to upper[-1]."""
+class _Solid:
+    """A box-shaped solid made of ``wall_layers`` WALL layers and ``dummy_layers`` DUMMY layers."""
 
     lower: Sequence[float]
     upper: Sequence[float]
     wall_layers: int = 2
     dummy_layers: int = 2
+
+    def _classify(self, pts: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Keep points with layer depth 1..wall+dummy; depth <= wall_layers is WALL."""
+        keep = (depth > 0) & (depth <= self.wall_layers + self.dummy_layers)
+        kinds = np.where(depth[keep] <= self.wall_layers, WALL, DUMMY).astype(np.int8)
+        return pts[keep], kinds
+
+
+@dataclass(frozen=True)
+class Tank(_Solid):
+    """An open-top tank with inner box [lower, upper]; the walls rise to upper[-1]."""
 
     def points(self, l0: float) -> tuple[np.ndarray, np.ndarray]:
         """Wall and dummy points around the inner box and their kinds."""
@@ -71,23 +82,15 @@ class Tank:
         below = np.maximum(-index, 0)  # layers outside on the low side
         above = np.maximum(index - (inner - 1), 0)
         above[:, -1] = 0
-        depth = np.maximum(below, above).max(axis=1)
-        keep = depth > 0
-        kinds = np.where(depth[keep] <= self.wall_layers, WALL, DUMMY).astype(np.int8)
-        return pts[keep], kinds
+        return self._classify(pts, np.maximum(below, above).max(axis=1))
 
 
 @dataclass(frozen=True)
-class Obstacle:
+class Obstacle(_Solid):
     """A solid box: its outer ``wall_layers`` are WALL particles, the next ``dummy_layers`` DUMMY.
 
     Deeper interior lattice points are left out (no operator reaches them).
     """
-
-    lower: Sequence[float]
-    upper: Sequence[float]
-    wall_layers: int = 2
-    dummy_layers: int = 2
 
     def points(self, l0: float) -> tuple[np.ndarray, np.ndarray]:
         """Wall and dummy points of the solid and their kinds."""
@@ -98,9 +101,7 @@ class Obstacle:
         pts = _lattice(lo, counts, l0)
         index = np.floor((pts - lo) / l0 + 1e-9).astype(np.int64)
         depth = np.minimum(index, counts - 1 - index).min(axis=1) + 1  # 1 = outermost layer
-        keep = depth <= self.wall_layers + self.dummy_layers
-        kinds = np.where(depth[keep] <= self.wall_layers, WALL, DUMMY).astype(np.int8)
-        return pts[keep], kinds
+        return self._classify(pts, depth)
 
 
 def build_particles(
