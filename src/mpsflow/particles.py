@@ -90,8 +90,3 @@ class ParticleState:
         """Keep only the particles where ``mask`` is true (in place)."""
         for name, value in self.arrays().items():
             setattr(self, name, np.ascontiguousarray(value[mask]))
-
-    def permute(self, order: np.ndarray) -> None:
-        """Reorder all particles by the index array ``order`` (in place)."""
-        for name, value in self.arrays().items():
-            setattr(self, name, np.ascontiguousarray(value[order]))
