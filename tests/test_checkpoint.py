@@ -70,10 +70,14 @@ def same_files(a: Path, b: Path) -> None:
         assert (a / "frames" / name).read_bytes() == (b / "frames" / name).read_bytes(), name
 
 
-def test_resumed_run_equals_uninterrupted_run_bit_for_bit(tmp_path: Path, one_thread) -> None:
-    straight = cases.dam_break(**RUN)
+@pytest.mark.parametrize("preconditioner", ["jacobi", "amg"])
+def test_resumed_run_equals_uninterrupted_run_bit_for_bit(tmp_path: Path, one_thread,
+                                                          preconditioner: str) -> None:
+    # with AMG the hierarchy kept from step to step is rebuilt from the checkpoint
+    run = RUN | {"solver__preconditioner": preconditioner}
+    straight = cases.dam_break(**run)
     expected = straight.run(out_dir=tmp_path / "a")
-    interrupted = cases.dam_break(**RUN)
+    interrupted = cases.dam_break(**run)
     part = interrupted.run(out_dir=tmp_path / "b", callbacks=[StopAt(STOP_STEP)])
     assert part.status == "interrupted" and interrupted.step_count == STOP_STEP
     summary = json.loads((tmp_path / "b" / "summary.json").read_text())
@@ -86,6 +90,8 @@ def test_resumed_run_equals_uninterrupted_run_bit_for_bit(tmp_path: Path, one_th
     result = resumed.run()
     assert result.status == "completed"
     assert resumed.nlist.builds > builds_at_checkpoint + 3  # rebuilt after the checkpoint
+    if preconditioner == "amg":
+        assert resumed.solver.builds == straight.solver.builds > 3
     assert resumed.step_count == straight.step_count
     same_state(straight, resumed)
     for name, column in expected.probes.items():

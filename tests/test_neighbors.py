@@ -266,3 +266,24 @@ def test_neighborlist_shape_change_and_zero_skin():
     moved = pos.copy()
     moved[0, 0] += 1e-12
     assert nl0.update(moved) is True  # any motion with zero skin
+
+
+def test_neighborlist_sub_lists_equal_filtered_search():
+    # A sub-list of radius r holds exactly the pairs closer than r + skin at the
+    # reference positions (rows sorted), before and after a rebuild; pairs() hands
+    # out the shortest list covering the radius asked for.
+    radius, skin = 0.04, 0.006
+    pos = _points(4, 500)
+    nl = NeighborList.build(pos, radius, skin, sub_radii=(0.026, 0.021, 0.04))
+    assert nl.sub_radii == (0.021, 0.026)  # the full radius itself is not duplicated
+    for r in nl.sub_radii:
+        assert_same_csr(nl.pairs(r), find_pairs(pos, r + skin))
+    assert_same_csr(nl.pairs(0.01), find_pairs(pos, 0.021 + skin))
+    assert_same_csr(nl.pairs(0.03), find_pairs(pos, radius + skin))
+    with pytest.raises(ValueError, match="exceeds"):
+        nl.pairs(0.05)
+    moved = pos + 0.6 * skin * np.array([1.0, 0.0])
+    assert nl.update(moved) is True
+    assert_same_csr(nl.pairs(0.026), find_pairs(moved, 0.026 + skin))
+    with pytest.raises(ValueError, match="sub-list radii"):
+        NeighborList.build(pos, radius, skin, sub_radii=(0.05,))

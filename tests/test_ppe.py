@@ -24,6 +24,7 @@ from mpsflow.pressure import (
     PRECONDITIONERS,
     SOLVERS,
     SOURCE_TERMS,
+    PPESolver,
     SourceContext,
     assemble_ppe,
     solve_ppe,
@@ -48,7 +49,8 @@ def spec_a_sph(r, dim=2):
     return -2.0 * L0**dim * r * dw / (r * r + ETA * ETA)
 
 
-def assemble(pos, kind, surface, laplacian="sph", re_lap=4.0 * L0, comp=COMP, radius=None):
+def assemble(pos, kind, surface, laplacian="sph", re_lap=4.0 * L0, comp=COMP, radius=None,
+             surface_rows=False):
     dim = pos.shape[1]
     radius = radius or max(2 * H, re_lap) * 1.0001
     indptr, indices = find_pairs(pos, radius)
@@ -57,6 +59,7 @@ def assemble(pos, kind, surface, laplacian="sph", re_lap=4.0 * L0, comp=COMP, ra
         pos, np.asarray(kind, dtype=np.int8), np.asarray(surface, dtype=bool), indptr, indices,
         laplacian=laplacian, h=H, alpha=quadratic_alpha(H, dim), eta=ETA, volume=L0**dim,
         re_lap=re_lap, n0_lap=n0_lap, lambda_lap=lam, compressibility_diagonal=comp,
+        surface_rows=surface_rows,
     )
 
 
@@ -390,3 +393,54 @@ def test_divergence_sources_dispatch(source_context, name, formula):
         alt = op.divergence(ctx.position, ctx.velocity, ctx.kind, ctx.density, ctx.indptr,
                             ctx.indices, ctx.h, ctx.alpha, ctx.mass, f)
         assert np.abs(alt - ref).max() > 1e-6 * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("laplacian", ["sph", "mps"])
+def test_surface_rows_are_decoupled_dirichlet_rows(laplacian):
+    # surface_rows=True keeps one row per non-dummy particle: the inner block is the
+    # matrix of surface_rows=False, surface rows hold only a positive diagonal, and
+    # the solution (with b = 0 on surface rows) is the same.
+    pos, kind, surface = _disordered_tank(3)
+    reduced = assemble(pos, kind, surface, laplacian=laplacian)
+    full = assemble(pos, kind, surface, laplacian=laplacian, surface_rows=True)
+    np.testing.assert_array_equal(full.rows, np.flatnonzero(np.asarray(kind) != DUMMY))
+    assert full.inner == reduced.rows.shape[0] == reduced.inner
+    inner = ~np.asarray(surface)[full.rows]
+    A = full.matrix.toarray()
+    np.testing.assert_allclose(A[np.ix_(inner, inner)], reduced.matrix.toarray(), rtol=1e-14)
+    assert np.all(A[np.ix_(~inner, inner)] == 0.0) and np.all(A[np.ix_(inner, ~inner)] == 0.0)
+    d = np.diag(A)[~inner]
+    assert np.all(d > 0.0) and np.count_nonzero(A[~inner]) == d.size
+    b = np.where(inner, 1e4, 0.0)
+    x_full = solve_ppe(full.matrix, b, method="direct").x
+    x_red = solve_ppe(reduced.matrix, b[inner], method="direct").x
+    np.testing.assert_allclose(x_full[inner], x_red, rtol=1e-10)
+    assert np.all(x_full[~inner] == 0.0)
+
+
+def test_ppe_solver_reuses_amg_hierarchy_and_restores_it(lattice_ppe):
+    # PPESolver keeps one AMG hierarchy over a sequence of slowly changing matrices
+    # (each solve still meets rtol), rebuilds it when the size changes or after
+    # reuse_steps solves, and load_state(state()) reproduces the next solve bit for bit.
+    system, x_exact = lattice_ppe
+    solver = PPESolver("cg", "amg", rtol=1e-10, reuse_steps=5)
+    rng = np.random.default_rng(2)
+    for _ in range(7):
+        scale = sp.diags(1.0 + 0.02 * rng.uniform(size=system.matrix.shape[0]))
+        matrix = (scale @ system.matrix @ scale).tocsr()  # still SPD, a "later step"
+        result = solver.solve(matrix, matrix @ x_exact)
+        assert result.converged and result.residual < 1e-10
+        assert np.linalg.norm(result.x - x_exact) / np.linalg.norm(x_exact) < 1e-6
+    assert solver.builds == 2  # built at solve 1, rebuilt at solve 6 (reuse_steps = 5)
+    twin = PPESolver("cg", "amg", rtol=1e-10, reuse_steps=5)
+    twin.load_state(solver.state())
+    assert twin.builds == solver.builds
+    b = system.matrix @ x_exact
+    assert np.array_equal(twin.solve(system.matrix, b).x, solver.solve(system.matrix, b).x)
+    smaller = system.matrix[:-3, :-3].tocsr()
+    solver.solve(smaller, smaller @ x_exact[:-3])
+    assert solver.builds == 3  # size changed
+    jacobi = PPESolver("cg", "jacobi")
+    assert jacobi.state() == {} and jacobi.solve(smaller, smaller @ x_exact[:-3]).converged
+    with pytest.raises(ValueError, match="preconditioner"):
+        PPESolver("cg", "ilu")

@@ -16,13 +16,16 @@ key                    content
 ``next_probe``         the next probe time (s)
 ``probe_rows``         the probe series recorded so far (rows x columns)
 ``nlist.reference``    positions the neighbour list was last built from
+``solver.*``           the matrix the PPE solver's AMG hierarchy was built from, its age
+                       (absent for the other preconditioners)
 ``run``                run statistics, phase times, initial counts, health monitor state
                        (JSON text)
 ``writer.*``           the results writer's own schedule (frames, step table)
 ===================== =================================================================
 
 The neighbour list is rebuilt from ``nlist.reference`` on restore, so a resumed run
-meets exactly the pair lists of an uninterrupted one and continues bit for bit.
+meets exactly the pair lists of an uninterrupted one, and the AMG hierarchy is
+rebuilt from its stored matrix: the run continues bit for bit.
 
 This module only builds and reads mappings; it writes no files.
 """
@@ -62,6 +65,7 @@ class Snapshot:
     run: dict[str, Any]
     reference: np.ndarray
     builds: int
+    solver: dict[str, np.ndarray]
 
     @classmethod
     def capture(cls, sim: Simulation) -> Snapshot:
@@ -70,7 +74,7 @@ class Snapshot:
             arrays={k: v.copy() for k, v in sim.state.arrays().items()},
             time=sim.time, step=sim.step_count, lost=sim.lost, next_probe=sim.next_probe,
             probe_rows=len(sim.probes), run=sim.run_state(), reference=sim.nlist.reference,
-            builds=sim.nlist.builds)
+            builds=sim.nlist.builds, solver=sim.solver.state())
 
 
 def to_arrays(sim: Simulation, snap: Snapshot) -> dict[str, np.ndarray]:
@@ -89,6 +93,8 @@ def to_arrays(sim: Simulation, snap: Snapshot) -> dict[str, np.ndarray]:
         "nlist.builds": np.array(snap.builds),
         "run": np.array(json.dumps(snap.run)),
     }
+    for name, value in snap.solver.items():
+        data[f"solver.{name}"] = value
     for name, value in snap.arrays.items():
         data[f"state.{name}"] = value
     return data
@@ -122,5 +128,7 @@ def restore(sim: Simulation, data: Mapping[str, np.ndarray]) -> None:
     sim.load_run_state(json.loads(str(data["run"])))
     nl = sim.nlist
     sim.nlist = NeighborList.build(np.asarray(data["nlist.reference"], dtype=np.float64),
-                                   nl.radius, nl.skin, nl.bounds)
+                                   nl.radius, nl.skin, nl.bounds, nl.sub_radii)
     sim.nlist.builds = int(data["nlist.builds"])
+    sim.solver.load_state({k.split(".", 1)[1]: np.asarray(v) for k, v in data.items()
+                           if k.startswith("solver.")})

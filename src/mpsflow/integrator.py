@@ -30,7 +30,7 @@ from . import operators
 from .kernels import QUADRATIC_SUPPORT, quadratic_alpha
 from .neighbors import NeighborList
 from .particles import DUMMY, FLUID, ParticleState
-from .pressure import SOURCE_TERMS, SourceContext, assemble_ppe, solve_ppe
+from .pressure import SOURCE_TERMS, PPESolver, SourceContext, assemble_ppe
 
 DENSITY_MODELS: tuple[str, ...] = ("summation", "constant", "pnd")
 GRADIENTS: tuple[str, ...] = ("mps", "sph")
@@ -102,9 +102,28 @@ class Scheme:
         set_(self, "lambda_lap", lam)
 
     @property
+    def near_radius(self) -> float:
+        """Reach of the kernel operators, PND, gradient and collision: max(2h, r_e, collision)."""
+        return max(QUADRATIC_SUPPORT * self.h, self.re_pnd, self.collision_distance)
+
+    @property
+    def ppe_radius(self) -> float:
+        """Reach of the PPE Laplacian: 2h (SPH) or the MPS Laplacian's r_e."""
+        return QUADRATIC_SUPPORT * self.h if self.laplacian == "sph" else self.re_lap
+
+    @property
     def radius(self) -> float:
-        """Largest interaction radius of any operator (the neighbour-search radius)."""
-        return max(QUADRATIC_SUPPORT * self.h, self.re_lap, self.re_pnd, self.collision_distance)
+        """Largest radius any operator of this scheme uses (the neighbour-search radius).
+
+        The MPS Laplacian's r_e counts only when it is used (viscosity or PPE).
+        """
+        radius = max(self.near_radius, self.ppe_radius)
+        return max(radius, self.re_lap) if self.viscosity > 0.0 else radius
+
+    @property
+    def sub_radii(self) -> tuple[float, ...]:
+        """Radii of the neighbour sub-lists worth keeping (shorter than :attr:`radius`)."""
+        return tuple(r for r in {self.near_radius, self.ppe_radius} if r < self.radius)
 
 
 class PhaseTimer:
@@ -146,7 +165,8 @@ def density_field(state_kind: np.ndarray, position: np.ndarray, pnd: np.ndarray,
                   nlist: NeighborList, scheme: Scheme) -> np.ndarray:
     """Density rho_i entering the SPH sums (section 15): summation, constant rho0 or rho0 n_i/n0."""
     if scheme.density_model == "summation":
-        rho = operators.sph_density(position, state_kind, nlist.indptr, nlist.indices,
+        indptr, indices = nlist.pairs(QUADRATIC_SUPPORT * scheme.h)
+        rho = operators.sph_density(position, state_kind, indptr, indices,
                                     scheme.h, scheme.alpha, scheme.mass)
     elif scheme.density_model == "pnd":
         rho = scheme.rho0 * pnd / scheme.n0
@@ -156,10 +176,19 @@ def density_field(state_kind: np.ndarray, position: np.ndarray, pnd: np.ndarray,
     return rho
 
 
+def make_solver(scheme: Scheme) -> PPESolver:
+    """The PPE solver of ``scheme`` (keeps an AMG hierarchy between steps)."""
+    return PPESolver(scheme.solver, scheme.preconditioner, scheme.rtol, scheme.max_iterations)
+
+
 def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float,
-            timer: PhaseTimer | None = None) -> StepInfo:
-    """Advance ``state`` by one semi-implicit step of size ``dt`` (section 8), in place."""
+            timer: PhaseTimer | None = None, solver: PPESolver | None = None) -> StepInfo:
+    """Advance ``state`` by one semi-implicit step of size ``dt`` (section 8), in place.
+
+    ``solver`` carries the preconditioner between steps; a fresh one is used if omitted.
+    """
     timer = timer or PhaseTimer()
+    solver = solver or make_solver(scheme)
     kind = state.kind
     fluid = kind == FLUID
     with timer.phase("neighbours"):
@@ -169,7 +198,7 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
         acc[fluid] = scheme.gravity
         if scheme.viscosity > 0.0:
             acc += scheme.viscosity * operators.mps_laplacian(
-                state.position, state.velocity, kind, nlist.indptr, nlist.indices,
+                state.position, state.velocity, kind, *nlist.pairs(scheme.re_lap),
                 scheme.re_lap, scheme.n0_lap, scheme.lambda_lap)
         velocity = state.velocity + dt * acc
         position = state.position + dt * velocity
@@ -179,11 +208,11 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
     if scheme.collision:
         with timer.phase("collision"):
             collisions = int(operators.collision(
-                position, velocity, kind, nlist.indptr, nlist.indices,
+                position, velocity, kind, *nlist.pairs(scheme.collision_distance),
                 scheme.collision_distance, scheme.restitution, dt))
     with timer.phase("neighbours"):
         rebuilt = nlist.update(position) or rebuilt
-    indptr, indices = nlist.indptr, nlist.indices
+    indptr, indices = nlist.pairs(scheme.near_radius)
     with timer.phase("pnd_surface"):
         n_star = operators.pnd(position, kind, indptr, indices, scheme.re_pnd)
         surface = (kind != DUMMY) & (n_star < scheme.beta * scheme.n0)
@@ -195,14 +224,16 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
         rhs = -(scheme.rho0 / dt) * div
     with timer.phase("assembly"):
         system = assemble_ppe(
-            position, kind, surface, indptr, indices, laplacian=scheme.laplacian,
+            position, kind, surface, *nlist.pairs(scheme.ppe_radius), laplacian=scheme.laplacian,
             h=scheme.h, alpha=scheme.alpha, eta=scheme.eta, volume=scheme.volume,
             re_lap=scheme.re_lap, n0_lap=scheme.n0_lap, lambda_lap=scheme.lambda_lap,
-            compressibility_diagonal=scheme.compressibility * scheme.rho0 / dt**2)
+            compressibility_diagonal=scheme.compressibility * scheme.rho0 / dt**2,
+            surface_rows=scheme.preconditioner == "amg")
     with timer.phase("solve"):
-        result = solve_ppe(system.matrix, rhs[system.rows], state.pressure[system.rows],
-                           method=scheme.solver, preconditioner=scheme.preconditioner,
-                           rtol=scheme.rtol, max_iterations=scheme.max_iterations)
+        dirichlet = surface[system.rows]
+        b = np.where(dirichlet, 0.0, rhs[system.rows])
+        x0 = np.where(dirichlet, 0.0, state.pressure[system.rows])
+        result = solver.solve(system.matrix, b, x0)
         pressure = np.zeros(state.n)
         pressure[system.rows] = result.x
         if scheme.clip_negative_pressure:
@@ -221,7 +252,7 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
     state.pnd, state.density, state.divergence, state.source = n_star, rho, div, rhs
     state.surface = surface
     return StepInfo(dt, result.iterations, result.residual, result.converged,
-                    int(system.rows.shape[0]), int(surface.sum()), system.isolated,
+                    system.inner, int(surface.sum()), system.isolated,
                     collisions, rebuilt)
 
 

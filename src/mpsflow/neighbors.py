@@ -1,10 +1,14 @@
 """Cell-linked-list neighbour search (equations.md section 8, step 1).
 
-One search per step serves every operator: the list holds all pairs closer
-than ``radius + skin`` at the positions it was built from, and each operator
+One search serves every operator: the list holds all pairs closer than
+``radius + skin`` at the positions it was built from, and each operator
 recomputes the current distance and applies its own radius. The skin makes
 the list a Verlet list: it stays valid until some particle has moved more
 than ``skin / 2`` since the build, which :meth:`NeighborList.update` checks.
+Operators with a shorter reach use a sub-list filtered from it at the same
+build (e.g. 2.6 l0 + skin for the SPH operators against 4.0 l0 + skin for the
+MPS viscosity): about half the pairs to visit, and still valid as long as the
+full list is.
 
 The search is O(N): particles are binned into cubic cells of edge
 ``radius + skin`` by a counting sort, and each particle scans the 3^d cells
@@ -13,7 +17,7 @@ around its own. Both passes are numba-parallel over particles.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit, prange
@@ -135,6 +139,52 @@ def _fill_pairs(
         row.sort()
 
 
+@njit(cache=True, parallel=True)
+def _count_within(position, indptr, indices, r2max):
+    n, d = position.shape
+    counts = np.zeros(n, dtype=np.int64)
+    for i in prange(n):
+        c = 0
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            r2 = 0.0
+            for k in range(d):
+                dx = position[j, k] - position[i, k]
+                r2 += dx * dx
+            if r2 < r2max:
+                c += 1
+        counts[i] = c
+    return counts
+
+
+@njit(cache=True, parallel=True)
+def _fill_within(position, indptr, indices, r2max, sub_ptr, sub_indices):
+    n, d = position.shape
+    for i in prange(n):
+        q = sub_ptr[i]
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            r2 = 0.0
+            for k in range(d):
+                dx = position[j, k] - position[i, k]
+                r2 += dx * dx
+            if r2 < r2max:
+                sub_indices[q] = j
+                q += 1
+
+
+def filter_pairs(position: np.ndarray, indptr: np.ndarray, indices: np.ndarray, radius: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs of the CSR list ``(indptr, indices)`` with r_ij < ``radius`` (rows stay sorted)."""
+    r2max = radius * radius
+    counts = _count_within(position, indptr, indices, r2max)
+    sub_ptr = np.zeros(position.shape[0] + 1, dtype=np.int64)
+    np.cumsum(counts, out=sub_ptr[1:])
+    sub_indices = np.empty(sub_ptr[-1], dtype=indices.dtype)
+    _fill_within(position, indptr, indices, r2max, sub_ptr, sub_indices)
+    return sub_ptr, sub_indices
+
+
 def _cell_offsets(dim: int) -> np.ndarray:
     """All 3^d offsets in {-1, 0, 1}^d."""
     grids = np.meshgrid(*([np.array([-1, 0, 1])] * dim), indexing="ij")
@@ -231,6 +281,9 @@ class NeighborList:
 
     Valid for any positions where no particle has moved more than
     ``skin / 2`` from ``reference``; :meth:`update` rebuilds when that fails.
+    ``sub_radii`` are shorter operator radii for which a filtered sub-list
+    (pairs closer than sub-radius + skin at ``reference``) is kept alongside;
+    :meth:`pairs` hands each operator the shortest list that covers its radius.
     """
 
     radius: float
@@ -240,15 +293,38 @@ class NeighborList:
     reference: np.ndarray
     bounds: tuple[np.ndarray, np.ndarray] | None = None
     builds: int = 1
+    sub_radii: tuple[float, ...] = ()
+    _sub: dict[float, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        bad = [r for r in self.sub_radii if not 0.0 < r <= self.radius]
+        if bad:
+            raise ValueError(f"sub-list radii must be in (0, radius = {self.radius}], got {bad}")
+        self.sub_radii = tuple(sorted(set(self.sub_radii) - {self.radius}))
+        self._filter()
 
     @classmethod
     def build(cls, position: np.ndarray, radius: float, skin: float,
-              bounds: tuple[np.ndarray, np.ndarray] | None = None) -> NeighborList:
+              bounds: tuple[np.ndarray, np.ndarray] | None = None,
+              sub_radii: tuple[float, ...] = ()) -> NeighborList:
         """Search all pairs closer than ``radius + skin`` (grid limited to ``bounds``)."""
         if skin < 0.0:
             raise ValueError(f"neighbour skin must be >= 0, got {skin}")
         indptr, indices = find_pairs(position, radius + skin, bounds)
-        return cls(radius, skin, indptr, indices, position.copy(), bounds)
+        return cls(radius, skin, indptr, indices, position.copy(), bounds, sub_radii=sub_radii)
+
+    def _filter(self) -> None:
+        self._sub = {r: filter_pairs(self.reference, self.indptr, self.indices, r + self.skin)
+                     for r in self.sub_radii}
+
+    def pairs(self, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """CSR ``(indptr, indices)`` holding at least every pair closer than ``radius``."""
+        for r in self.sub_radii:
+            if radius <= r:
+                return self._sub[r]
+        if radius > self.radius:
+            raise ValueError(f"radius {radius} exceeds the neighbour list's {self.radius}")
+        return self.indptr, self.indices
 
     def is_valid_for(self, position: np.ndarray) -> bool:
         """True when no particle moved more than skin/2 since the build (same particle set)."""
@@ -265,5 +341,6 @@ class NeighborList:
             return False
         self.indptr, self.indices = find_pairs(position, self.radius + self.skin, self.bounds)
         self.reference = position.copy()
+        self._filter()
         self.builds += 1
         return True

@@ -33,7 +33,7 @@ from . import __version__, geometry
 from . import checkpoint as _checkpoint
 from .config import CaseConfig, ConfigError, apply_overrides, load_toml, to_dict, validate_config
 from .health import DT_MIN_FRACTION, HealthMonitor, SimulationError
-from .integrator import PHASES, PhaseTimer, Scheme, StepInfo, advance, outside_fluid
+from .integrator import PHASES, PhaseTimer, Scheme, StepInfo, advance, make_solver, outside_fluid
 from .neighbors import NeighborList, NonFinitePositionError
 from .particles import DUMMY, FLUID, WALL, ParticleState
 from .probes import ProbeRecorder
@@ -163,7 +163,10 @@ class Simulation:
         margin = self.scheme.radius + self.scheme.skin
         self.nlist = NeighborList.build(self.state.position, self.scheme.radius,
                                         self.scheme.skin,
-                                        (self.domain_lower - margin, self.domain_upper + margin))
+                                        (self.domain_lower - margin, self.domain_upper + margin),
+                                        self.scheme.sub_radii)
+        #: The PPE solver, which keeps its AMG hierarchy from step to step.
+        self.solver = make_solver(self.scheme)
         self.initial_counts = {
             "fluid": self.state.count(FLUID), "wall": self.state.count(WALL),
             "dummy": self.state.count(DUMMY),
@@ -348,7 +351,7 @@ class Simulation:
         if dt_auto is not None:
             health.check_dt(self.state, self.step_count, self.time, dt_auto)
         try:
-            info = advance(self.state, self.nlist, self.scheme, dt, self.timer)
+            info = advance(self.state, self.nlist, self.scheme, dt, self.timer, self.solver)
         except NonFinitePositionError as exc:
             # the step's intermediate positions became NaN/inf; state is still the old one
             health.check_non_finite(self.state, self.step_count + 1, self.time + dt,

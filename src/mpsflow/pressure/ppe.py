@@ -1,7 +1,11 @@
 """Assembly of the pressure Poisson equation as a CSR matrix (equations.md section 7).
 
 Unknowns are the fluid and wall particles that are not free-surface particles
-("inner"). For inner particle i the row reads
+("inner"); with ``surface_rows=True`` the free-surface particles are kept as
+rows too, each a Dirichlet row d_i p_i = 0 decoupled from the rest (d_i the
+diagonal its Laplacian row would have), so that the system keeps one row per
+non-dummy particle from step to step and a preconditioner built for an earlier
+step still applies (AMG hierarchy reuse). For inner particle i the row reads
 
     sum_j a_ij (p_i - p_j) + (alpha_c rho0 / dt^2) p_i = b_i,
 
@@ -43,17 +47,20 @@ def _pair_coefficient(r, laplacian, h, alpha, eta, volume, re, c_mps):
 
 
 @njit(cache=True, parallel=True)
-def _row_counts(position, kind, unknown, rows, indptr, indices, laplacian, h, alpha, eta,
-                volume, re, c_mps):
+def _row_counts(position, kind, unknown, dirichlet, rows, indptr, indices, laplacian, h, alpha,
+                eta, volume, re, c_mps):
     nrow = rows.shape[0]
     d = position.shape[1]
     counts = np.zeros(nrow, dtype=np.int64)
     for r in prange(nrow):
         i = rows[r]
         c = 1
+        if dirichlet[i]:
+            counts[r] = c
+            continue
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
-            if kind[j] == DUMMY or unknown[j] < 0:
+            if kind[j] == DUMMY or unknown[j] < 0 or dirichlet[j]:
                 continue
             r2 = 0.0
             for k in range(d):
@@ -66,8 +73,8 @@ def _row_counts(position, kind, unknown, rows, indptr, indices, laplacian, h, al
 
 
 @njit(cache=True, parallel=True)
-def _fill_rows(position, kind, unknown, rows, indptr, indices, laplacian, h, alpha, eta,
-               volume, re, c_mps, diag_extra, row_ptr, cols, vals, dirichlet_sum):
+def _fill_rows(position, kind, unknown, dirichlet, rows, indptr, indices, laplacian, h, alpha,
+               eta, volume, re, c_mps, diag_extra, row_ptr, cols, vals, dirichlet_sum):
     nrow = rows.shape[0]
     d = position.shape[1]
     for r in prange(nrow):
@@ -89,7 +96,7 @@ def _fill_rows(position, kind, unknown, rows, indptr, indices, laplacian, h, alp
                 continue
             diag += a
             uj = unknown[j]
-            if uj < 0:
+            if uj < 0 or dirichlet[j] or dirichlet[i]:
                 boundary += a
                 continue
             if diag_pos < 0 and uj > r:
@@ -100,6 +107,8 @@ def _fill_rows(position, kind, unknown, rows, indptr, indices, laplacian, h, alp
             pos += 1
         if diag_pos < 0:
             diag_pos = pos
+        if dirichlet[i] and not diag > 0.0:
+            diag = 1.0  # a lone surface particle with no compressibility term
         cols[diag_pos] = r
         vals[diag_pos] = diag
         dirichlet_sum[r] = boundary
@@ -112,6 +121,7 @@ class PPESystem:
     matrix: sp.csr_matrix
     rows: np.ndarray  # particle index of each unknown
     isolated: int  # unknowns in clusters with no Dirichlet neighbour (diagonal doubled)
+    inner: int  # rows that are not free-surface Dirichlet rows
 
 
 def assemble_ppe(
@@ -130,24 +140,28 @@ def assemble_ppe(
     n0_lap: float,
     lambda_lap: float,
     compressibility_diagonal: float,
+    surface_rows: bool = False,
 ) -> PPESystem:
     """Assemble the PPE matrix of section 7 for the inner (non-surface, non-dummy) particles.
 
     ``compressibility_diagonal`` is alpha_c rho0 / dt^2 (1/m^2). Clusters of
     inner particles with no free-surface neighbour have their diagonal
     doubled, the safeguard of MPS-Basic, so the system stays well posed.
+    ``surface_rows`` adds the surface particles as decoupled Dirichlet rows
+    (one row per non-dummy particle; their right-hand side must be 0).
     """
     if laplacian not in LAPLACIANS:
         raise ValueError(f"unknown laplacian {laplacian!r}; allowed: {', '.join(LAPLACIANS)}")
     code = LAPLACIANS[laplacian]
     dim = position.shape[1]
     c_mps = 2.0 * dim / (lambda_lap * n0_lap)
-    inner = (kind != DUMMY) & ~surface
-    rows = np.flatnonzero(inner)
+    dirichlet = np.ascontiguousarray(surface & (kind != DUMMY))
+    rows = np.flatnonzero(kind != DUMMY) if surface_rows else np.flatnonzero(
+        (kind != DUMMY) & ~surface)
     unknown = np.full(kind.shape[0], -1, dtype=np.int64)
     unknown[rows] = np.arange(rows.shape[0])
-    args = (position, kind, unknown, rows, indptr, indices, code, h, alpha, eta, volume, re_lap,
-            c_mps)
+    args = (position, kind, unknown, dirichlet, rows, indptr, indices, code, h, alpha, eta,
+            volume, re_lap, c_mps)
     counts = _row_counts(*args)
     row_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
     np.cumsum(counts, out=row_ptr[1:])
@@ -162,10 +176,10 @@ def assemble_ppe(
     if m:
         ncomp, labels = connected_components(matrix, directed=False)
         grounded = np.zeros(ncomp, dtype=bool)
-        grounded[labels[dirichlet_sum > 0.0]] = True
+        grounded[labels[(dirichlet_sum > 0.0) | dirichlet[rows]]] = True
         floating = ~grounded[labels]
         isolated = int(floating.sum())
         if isolated:
             diag_index = np.flatnonzero(np.repeat(np.arange(m), counts) == cols)
             matrix.data[diag_index[floating]] *= 2.0
-    return PPESystem(matrix, rows, isolated)
+    return PPESystem(matrix, rows, isolated, int(m - np.count_nonzero(dirichlet[rows])))

@@ -2,8 +2,18 @@
 
 The PPE matrix is an SPD M-matrix, so conjugate gradients is the default;
 BiCGSTAB and a sparse direct solve are offered for comparison. Preconditioners:
-none, Jacobi (diagonal), and smoothed-aggregation algebraic multigrid (pyamg),
-whose iteration count stays nearly flat as the particle number grows.
+none, Jacobi (diagonal), and classical (Ruge-Stueben) algebraic multigrid from
+pyamg, the multigrid made for M-matrices, whose iteration count stays nearly
+flat as the particle number grows.
+
+An AMG hierarchy costs several solves to build, and the PPE matrix changes
+little from one step to the next. :class:`PPESolver` therefore keeps the
+hierarchy of an earlier step as the preconditioner of later ones (any SPD
+preconditioner keeps CG exact; a stale one only costs iterations) and rebuilds
+it when the system size changes, when the iteration count has grown past
+``rebuild_growth`` times its value right after the last build, or after
+``reuse_steps`` steps. The matrix the hierarchy was built from is part of the
+solver's state, so a run resumed from a checkpoint rebuilds the same hierarchy.
 """
 
 from __future__ import annotations
@@ -45,6 +55,11 @@ class SolveResult:
     converged: bool
 
 
+def amg_hierarchy(matrix: sp.csr_matrix) -> spla.LinearOperator:
+    """One V-cycle of a Ruge-Stueben AMG hierarchy of ``matrix``, as an operator."""
+    return pyamg.ruge_stuben_solver(matrix, max_coarse=200).aspreconditioner(cycle="V")
+
+
 def _preconditioner(matrix: sp.csr_matrix, name: str) -> spla.LinearOperator | None:
     if name == "none":
         return None
@@ -52,8 +67,7 @@ def _preconditioner(matrix: sp.csr_matrix, name: str) -> spla.LinearOperator | N
         inv_diag = 1.0 / matrix.diagonal()
         return spla.LinearOperator(matrix.shape, matvec=lambda v: inv_diag * v, dtype=float)
     if name == "amg":
-        hierarchy = pyamg.smoothed_aggregation_solver(matrix, symmetry="symmetric", max_coarse=200)
-        return hierarchy.aspreconditioner(cycle="V")
+        return amg_hierarchy(matrix)
     raise ValueError(f"unknown preconditioner {name!r}; allowed: {', '.join(PRECONDITIONERS)}")
 
 
@@ -63,11 +77,15 @@ def solve_ppe(
     x0: np.ndarray | None = None,
     *,
     method: str = "cg",
-    preconditioner: str = "jacobi",
+    preconditioner: str | spla.LinearOperator = "jacobi",
     rtol: float = 1e-8,
     max_iterations: int = 2000,
 ) -> SolveResult:
-    """Solve ``matrix @ x = rhs`` to relative residual ``rtol``, warm-started from ``x0``."""
+    """Solve ``matrix @ x = rhs`` to relative residual ``rtol``, warm-started from ``x0``.
+
+    ``preconditioner`` is a name of PRECONDITIONERS or a ready operator
+    approximating the inverse of ``matrix``.
+    """
     if method not in SOLVERS:
         raise ValueError(f"unknown solver {method!r}; allowed: {', '.join(SOLVERS)}")
     limit_blas_threads()
@@ -86,9 +104,87 @@ def solve_ppe(
         iterations += 1
 
     krylov = spla.cg if method == "cg" else spla.bicgstab
-    m = _preconditioner(matrix, preconditioner)
+    m = (preconditioner if isinstance(preconditioner, spla.LinearOperator)
+         else _preconditioner(matrix, preconditioner))
     x, info = krylov(
         matrix, rhs, x0=x0, rtol=rtol, atol=0.0, maxiter=max_iterations, M=m, callback=count
     )
     residual = float(np.linalg.norm(rhs - matrix @ x)) / norm_b
     return SolveResult(x, iterations, residual, info == 0)
+
+
+class PPESolver:
+    """Solves the PPE of successive steps, reusing the AMG hierarchy across steps (see above).
+
+    For the other preconditioners it is :func:`solve_ppe` with fixed options.
+    """
+
+    def __init__(self, method: str = "cg", preconditioner: str = "jacobi", rtol: float = 1e-8,
+                 max_iterations: int = 2000, reuse_steps: int = 20,
+                 rebuild_growth: float = 2.0) -> None:
+        if preconditioner not in PRECONDITIONERS:
+            raise ValueError(f"unknown preconditioner {preconditioner!r}; "
+                             f"allowed: {', '.join(PRECONDITIONERS)}")
+        self.method = method
+        self.preconditioner = preconditioner
+        self.rtol = rtol
+        self.max_iterations = max_iterations
+        self.reuse_steps = reuse_steps
+        self.rebuild_growth = rebuild_growth
+        #: Hierarchies built so far (a diagnostic).
+        self.builds = 0
+        self._matrix: sp.csr_matrix | None = None  # what the hierarchy was built from
+        self._hierarchy: spla.LinearOperator | None = None
+        self._age = 0
+        self._baseline = 0  # iterations of the first solve with the current hierarchy
+
+    def _needs_build(self, matrix: sp.csr_matrix) -> bool:
+        return (self._hierarchy is None or self._matrix is None
+                or self._matrix.shape != matrix.shape or self._age >= self.reuse_steps)
+
+    def _build(self, matrix: sp.csr_matrix) -> None:
+        self._matrix = matrix
+        self._hierarchy = amg_hierarchy(matrix)
+        self._age = 0
+        self._baseline = 0
+        self.builds += 1
+
+    def solve(self, matrix: sp.csr_matrix, rhs: np.ndarray, x0: np.ndarray | None = None
+              ) -> SolveResult:
+        """Solve ``matrix @ x = rhs`` to the solver's ``rtol``, warm-started from ``x0``."""
+        options = {"method": self.method, "rtol": self.rtol,
+                   "max_iterations": self.max_iterations}
+        if self.preconditioner != "amg" or self.method == "direct" or matrix.shape[0] == 0:
+            return solve_ppe(matrix, rhs, x0, preconditioner=self.preconditioner, **options)
+        if self._needs_build(matrix):
+            self._build(matrix)
+        assert self._hierarchy is not None
+        result = solve_ppe(matrix, rhs, x0, preconditioner=self._hierarchy, **options)
+        self._age += 1
+        if self._age == 1:
+            self._baseline = result.iterations
+        elif (not result.converged
+              or result.iterations > self.rebuild_growth * max(self._baseline, 1)):
+            self._hierarchy = None  # rebuild before the next solve
+        return result
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Arrays that restore this solver exactly (the hierarchy's source matrix, its age)."""
+        if self._matrix is None or self._hierarchy is None:
+            return {}
+        m = self._matrix
+        return {"data": m.data, "indices": m.indices, "indptr": m.indptr,
+                "shape": np.asarray(m.shape),
+                "age": np.asarray([self._age, self._baseline, self.builds])}
+
+    def load_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore what :meth:`state` returned (an empty dict: build on the next solve)."""
+        self._matrix, self._hierarchy = None, None
+        if not state:
+            return
+        shape = tuple(int(v) for v in state["shape"])
+        matrix = sp.csr_matrix((np.asarray(state["data"], dtype=np.float64),
+                                np.asarray(state["indices"]), np.asarray(state["indptr"])),
+                               shape=shape)
+        self._build(matrix)
+        self._age, self._baseline, self.builds = (int(v) for v in state["age"])
