@@ -26,7 +26,14 @@ from rich.table import Table
 
 from . import __version__
 from .cases import CASES, case_config
-from .config import ConfigError, apply_overrides, load_toml, to_dict, validate_config
+from .config import (
+    ConfigError,
+    apply_overrides,
+    load_toml,
+    parse_override,
+    to_dict,
+    validate_config,
+)
 from .integrator import PHASES
 from .output import RUN_MARKERS
 from .output import logger as run_logger
@@ -356,6 +363,65 @@ def study(name: str | None, out_dir: Path | None, reduced: bool, workers: int | 
         _fail(f"interrupted; rerun the same command to resume ({out})", status=130)
     for path in files:
         click.echo(str(path))
+
+
+@main.command()
+@click.option("--sizes", default="5000,20000,100000", show_default=True,
+              help="comma-separated particle counts")
+@click.option("--threads", default=None, help="comma-separated numba thread counts "
+              "[default: all cores]")
+@click.option("--steps", default=40, show_default=True, type=click.IntRange(1),
+              help="timed steps per size")
+@click.option("--warmup", default=5, show_default=True, type=click.IntRange(1),
+              help="untimed steps first (compilation, first AMG hierarchy)")
+@click.option("--case", "case_name", default="dam-break", show_default=True,
+              help="built-in case")
+@click.option("--source", default="ddaf", show_default=True, help="PPE source term")
+@click.option("--set", "settings", multiple=True, metavar="KEY=VALUE",
+              help="configuration override, e.g. solver.preconditioner=jacobi")
+@click.option("--json", "json_path", type=click.Path(path_type=Path), default=None,
+              help="also write the results as JSON")
+def bench(sizes: str, threads: str | None, steps: int, warmup: int, case_name: str, source: str,
+          settings: tuple[str, ...], json_path: Path | None) -> None:
+    """Time the full step on this machine: particle-steps/s, phases, PPE iterations, memory."""
+    import json
+    import os
+
+    from . import bench as _bench
+    from .io import atomic_write_text
+
+    try:
+        size_list = [int(v) for v in sizes.split(",")]
+        thread_list = ([int(v) for v in threads.split(",")] if threads
+                       else [os.cpu_count() or 1])
+    except ValueError:
+        _fail(f"--sizes/--threads: comma-separated integers expected, got {sizes!r}/{threads!r}")
+    if case_name not in CASES:
+        _fail(f"unknown case {case_name!r}; allowed: {', '.join(CASES)}")
+    if source not in SOURCE_TERMS:
+        _fail(f"unknown source {source!r}; allowed: {', '.join(SOURCE_TERMS)}")
+    try:
+        overrides = {".".join(path): value for path, value in map(parse_override, settings)}
+        case_config(case_name, overrides)
+    except ConfigError as exc:
+        _fail(str(exc))
+    console.print(f"mpsflow {__version__} bench: {case_name}, {source}; {_bench.machine()}")
+    rows = []
+    for n_threads in thread_list:
+        for size in size_list:
+            with console.status(f"{size} particles, {n_threads} thread(s)"):
+                rows.append(_bench.bench_isolated(
+                    size, n_threads, steps=steps, warmup=warmup, case=case_name, source=source,
+                    overrides=overrides))
+            r = rows[-1]
+            console.print(f"{r['particles']:>9} particles  {n_threads} thread(s)  "
+                          f"{r['ms_per_step']:8.2f} ms/step  "
+                          f"{r['particle_steps_per_second']:>11,.0f} particle-steps/s  "
+                          f"PPE {r['ppe_iterations_mean']:.1f} it  {r['peak_rss_mb']:.0f} MB")
+    click.echo(_bench.markdown_table(rows))
+    if json_path is not None:
+        atomic_write_text(json_path, json.dumps({"machine": _bench.machine(), "rows": rows},
+                                                indent=1))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -117,6 +117,9 @@ class Numerics(_Model):
     eta: float = Field(0.1, gt=0, le=1.0, description="Laplacian regulariser eta (h)")
     pnd_radius: float = Field(2.1, ge=1.2, le=5.0, description="r_e of PND and gradient (l0)")
     laplacian_radius: float = Field(4.0, ge=1.2, le=6.0, description="r_e of MPS Laplacian (l0)")
+    sort_interval: int = Field(
+        100, ge=0, description="steps between re-sorting the particles along a Morton curve "
+        "(memory locality of neighbour loops); 0: never")
     surface_threshold: float = Field(0.97, gt=0, lt=1, description="beta: surface if n < beta n0")
     collision: bool = Field(True, description="apply the collision model")
     collision_distance: float = Field(0.5, gt=0, lt=1, description="collision distance (l0)")
@@ -148,7 +151,8 @@ class Solver(_Model):
     """Linear solver of the PPE."""
 
     method: Literal["cg", "bicgstab", "direct"] = Field("cg", description="Krylov method")
-    preconditioner: Literal["jacobi", "amg", "none"] = Field("jacobi", description="M^-1")
+    preconditioner: Literal["jacobi", "amg", "none"] = Field(
+        "amg", description="M^-1: Ruge-Stueben AMG (hierarchy reused across steps), Jacobi, none")
     rtol: float = Field(1e-8, gt=0, lt=1, description="relative residual tolerance")
     max_iterations: int = Field(2000, gt=0, description="iteration limit")
 

@@ -339,8 +339,12 @@ class NeighborList:
         """Rebuild the list if ``position`` is outside its validity; return True if rebuilt."""
         if self.is_valid_for(position):
             return False
+        self.rebuild(position)
+        return True
+
+    def rebuild(self, position: np.ndarray) -> None:
+        """Search the pairs again at ``position`` (e.g. after the particles were reordered)."""
         self.indptr, self.indices = find_pairs(position, self.radius + self.skin, self.bounds)
         self.reference = position.copy()
         self._filter()
         self.builds += 1
-        return True

@@ -86,7 +86,10 @@ class ParticleState:
             "surface": self.surface,
         }
 
-    def keep(self, mask: np.ndarray) -> None:
-        """Keep only the particles where ``mask`` is true (in place)."""
+    def keep(self, selection: np.ndarray) -> None:
+        """Keep the particles picked by ``selection``, in place.
+
+        ``selection`` is a boolean mask or an index array (which also reorders).
+        """
         for name, value in self.arrays().items():
-            setattr(self, name, np.ascontiguousarray(value[mask]))
+            setattr(self, name, np.ascontiguousarray(value[selection]))

@@ -34,7 +34,7 @@ from . import checkpoint as _checkpoint
 from .config import CaseConfig, ConfigError, apply_overrides, load_toml, to_dict, validate_config
 from .health import DT_MIN_FRACTION, HealthMonitor, SimulationError
 from .integrator import PHASES, PhaseTimer, Scheme, StepInfo, advance, make_solver, outside_fluid
-from .neighbors import NeighborList, NonFinitePositionError
+from .neighbors import NeighborList, NonFinitePositionError, morton_order
 from .particles import DUMMY, FLUID, WALL, ParticleState
 from .probes import ProbeRecorder
 
@@ -345,7 +345,18 @@ class Simulation:
             return self._step(dt, dt)
         return self._step(dt, None)
 
+    def sort_particles(self) -> None:
+        """Reorder the particles along a Morton curve of l0 cells (as a neighbour loop walks
+        the particles, it then touches nearby memory); the pair lists are searched again."""
+        with self.timer.phase("neighbours"):
+            self.state.keep(morton_order(self.state.position, self.spacing))
+            self.nlist.rebuild(self.state.position)
+            self.solver.reset()
+
     def _step(self, dt: float, dt_auto: float | None) -> StepInfo:
+        interval = self.config.numerics.sort_interval
+        if interval and self.step_count % interval == 0:
+            self.sort_particles()
         self.last_good = _checkpoint.Snapshot.capture(self)
         health = self.health
         if dt_auto is not None:

@@ -15,8 +15,9 @@ neighbours carry the Dirichlet value p_j = 0 and so contribute only to the
 diagonal. The matrix is symmetric, has non-positive off-diagonals and is
 diagonally dominant: an SPD M-matrix, solved by CG.
 
-Rows are assembled directly in CSR form by compiled code (a count pass and a
-fill pass, both parallel over rows); column indices are sorted.
+Rows are assembled directly in CSR form by compiled code, parallel over rows:
+one pass writes each row into slots sized by its neighbour count, a second
+copies the used part of the slots into the CSR arrays; column indices are sorted.
 """
 
 from __future__ import annotations
@@ -47,39 +48,14 @@ def _pair_coefficient(r, laplacian, h, alpha, eta, volume, re, c_mps):
 
 
 @njit(cache=True, parallel=True)
-def _row_counts(position, kind, unknown, dirichlet, rows, indptr, indices, laplacian, h, alpha,
-                eta, volume, re, c_mps):
-    nrow = rows.shape[0]
-    d = position.shape[1]
-    counts = np.zeros(nrow, dtype=np.int64)
-    for r in prange(nrow):
-        i = rows[r]
-        c = 1
-        if dirichlet[i]:
-            counts[r] = c
-            continue
-        for p in range(indptr[i], indptr[i + 1]):
-            j = indices[p]
-            if kind[j] == DUMMY or unknown[j] < 0 or dirichlet[j]:
-                continue
-            r2 = 0.0
-            for k in range(d):
-                dx = position[j, k] - position[i, k]
-                r2 += dx * dx
-            if _pair_coefficient(np.sqrt(r2), laplacian, h, alpha, eta, volume, re, c_mps) > 0.0:
-                c += 1
-        counts[r] = c
-    return counts
-
-
-@njit(cache=True, parallel=True)
 def _fill_rows(position, kind, unknown, dirichlet, rows, indptr, indices, laplacian, h, alpha,
-               eta, volume, re, c_mps, diag_extra, row_ptr, cols, vals, dirichlet_sum):
+               eta, volume, re, c_mps, diag_extra, slot_ptr, cols, vals, counts, dirichlet_sum):
+    """Write each row into its slots slot_ptr[r]:slot_ptr[r+1] (room for every pair + diagonal)."""
     nrow = rows.shape[0]
     d = position.shape[1]
     for r in prange(nrow):
         i = rows[r]
-        pos = row_ptr[r]
+        pos = slot_ptr[r]
         diag_pos = -1
         diag = diag_extra
         boundary = 0.0
@@ -92,7 +68,7 @@ def _fill_rows(position, kind, unknown, dirichlet, rows, indptr, indices, laplac
                 dx = position[j, k] - position[i, k]
                 r2 += dx * dx
             a = _pair_coefficient(np.sqrt(r2), laplacian, h, alpha, eta, volume, re, c_mps)
-            if not a > 0.0:  # same test as the count pass, NaN included
+            if not a > 0.0:  # NaN included
                 continue
             diag += a
             uj = unknown[j]
@@ -107,11 +83,24 @@ def _fill_rows(position, kind, unknown, dirichlet, rows, indptr, indices, laplac
             pos += 1
         if diag_pos < 0:
             diag_pos = pos
+            pos += 1
         if dirichlet[i] and not diag > 0.0:
             diag = 1.0  # a lone surface particle with no compressibility term
         cols[diag_pos] = r
         vals[diag_pos] = diag
         dirichlet_sum[r] = boundary
+        counts[r] = pos - slot_ptr[r]
+
+
+@njit(cache=True, parallel=True)
+def _compact(slot_ptr, slot_cols, slot_vals, row_ptr, cols, vals):
+    """Copy the used part of every row's slots into the CSR arrays."""
+    for r in prange(row_ptr.shape[0] - 1):
+        src = slot_ptr[r]
+        for q in range(row_ptr[r], row_ptr[r + 1]):
+            cols[q] = slot_cols[src]
+            vals[q] = slot_vals[src]
+            src += 1
 
 
 @dataclass
@@ -162,13 +151,19 @@ def assemble_ppe(
     unknown[rows] = np.arange(rows.shape[0])
     args = (position, kind, unknown, dirichlet, rows, indptr, indices, code, h, alpha, eta,
             volume, re_lap, c_mps)
-    counts = _row_counts(*args)
+    slot_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
+    np.cumsum(indptr[rows + 1] - indptr[rows] + 1, out=slot_ptr[1:])
+    slot_cols = np.empty(slot_ptr[-1], dtype=np.int32)
+    slot_vals = np.empty(slot_ptr[-1])
+    counts = np.empty(rows.shape[0], dtype=np.int64)
+    dirichlet_sum = np.zeros(rows.shape[0])
+    _fill_rows(*args, compressibility_diagonal, slot_ptr, slot_cols, slot_vals, counts,
+               dirichlet_sum)
     row_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
     np.cumsum(counts, out=row_ptr[1:])
     cols = np.empty(row_ptr[-1], dtype=np.int32)
     vals = np.empty(row_ptr[-1])
-    dirichlet_sum = np.zeros(rows.shape[0])
-    _fill_rows(*args, compressibility_diagonal, row_ptr, cols, vals, dirichlet_sum)
+    _compact(slot_ptr, slot_cols, slot_vals, row_ptr, cols, vals)
     m = rows.shape[0]
     matrix = sp.csr_matrix((vals, cols, row_ptr), shape=(m, m))
     matrix.has_sorted_indices = True

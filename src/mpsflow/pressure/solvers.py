@@ -138,6 +138,10 @@ class PPESolver:
         self._age = 0
         self._baseline = 0  # iterations of the first solve with the current hierarchy
 
+    def reset(self) -> None:
+        """Forget the hierarchy (the unknowns were renumbered); the next solve builds one."""
+        self._matrix, self._hierarchy = None, None
+
     def _needs_build(self, matrix: sp.csr_matrix) -> bool:
         return (self._hierarchy is None or self._matrix is None
                 or self._matrix.shape != matrix.shape or self._age >= self.reuse_steps)
@@ -179,7 +183,7 @@ class PPESolver:
 
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         """Restore what :meth:`state` returned (an empty dict: build on the next solve)."""
-        self._matrix, self._hierarchy = None, None
+        self.reset()
         if not state:
             return
         shape = tuple(int(v) for v in state["shape"])

@@ -11,7 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import dam_break, hydrostatic
+from . import cpu_time, dam_break, hydrostatic
 from .runner import ProgressHook, RunSpec, run_all
 
 
@@ -21,8 +21,12 @@ class Study:
 
     name: str
     description: str
-    specs: Callable[[bool], list[RunSpec]]
-    analyze: Callable[[dict[str, Path], Path, bool], list[Path]]
+    specs: Callable[[bool], list[RunSpec]] | None = None
+    analyze: Callable[[dict[str, Path], Path, bool], list[Path]] | None = None
+    #: A study that is not a set of simulation runs (``cpu-time``: benchmarks) does all
+    #: its work in ``run(out, reduced, workers, progress)``; it has no ``specs`` and
+    #: ``analyze``.
+    run: Callable[[Path, bool, int | None, ProgressHook | None], list[Path]] | None = None
 
 
 STUDIES: dict[str, Study] = {
@@ -42,6 +46,11 @@ STUDIES: dict[str, Study] = {
         "martin-moyce",
         "column collapse front against Martin & Moyce (1952), per formula and resolution",
         dam_break.martin_moyce_specs, dam_break.analyze_martin_moyce),
+    "cpu-time": Study(
+        "cpu-time",
+        "CPU time of 10 dam-break steps per formula, 5k-50k particles, 1 thread and all cores "
+        "(Table 1)",
+        run=cpu_time.run_cpu_time),
 }
 
 
@@ -55,6 +64,9 @@ def run_study(name: str, out_dir: str | Path, reduced: bool = False, workers: in
     study = STUDIES[name]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if study.run is not None:
+        return study.run(out, reduced, workers, progress)
+    assert study.specs is not None and study.analyze is not None
     folders = run_all(study.specs(reduced), out, workers=workers, progress=progress)
     return study.analyze(folders, out, reduced)
 

@@ -1,0 +1,120 @@
+"""Throughput benchmark of the full semi-implicit step (used by ``mpsflow bench``,
+``benchmarks/bench_step.py`` and the ``cpu-time`` study).
+
+:func:`bench_step` builds a case at about ``size`` particles, runs ``warmup``
+untimed steps (numba compilation, the first AMG hierarchy, a settled PPE warm
+start), then times ``steps`` steps and reports, per step: wall time, CPU time of
+the process, particle-steps per second (all particles, walls and dummies
+included, as the reference codes count), the time of each phase of
+:data:`~mpsflow.integrator.PHASES`, the mean PPE iterations, and the peak
+resident memory of the process.
+
+:func:`bench_isolated` runs one :func:`bench_step` in a fresh process, so that
+the thread count is set before any parallel code runs and the peak memory
+belongs to that size alone; ``baseline_rss_mb`` (the same process before the
+case is built) gives the memory per particle.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import platform
+import resource
+import time
+from typing import Any
+
+from .integrator import PHASES, PhaseTimer
+
+#: Benchmarked sizes (particles) of ``mpsflow bench`` by default.
+DEFAULT_SIZES: tuple[int, ...] = (5000, 20000, 100000)
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def bench_step(size: int, steps: int = 40, warmup: int = 5, case: str = "dam-break",
+               source: str = "ddaf", overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Time ``steps`` steps of ``case`` at about ``size`` particles after ``warmup`` steps.
+
+    ``overrides`` are dotted configuration keys (e.g. ``{"solver.preconditioner":
+    "jacobi"}``). Times are per step, in milliseconds.
+    """
+    import numba
+
+    from .cases import case_config
+    from .simulation import Simulation
+
+    baseline = _peak_rss_mb()
+    settings = {"particles.target_count": size, "numerics.source": source}
+    settings.update(overrides or {})
+    sim = Simulation(case_config(case, settings))
+    for _ in range(warmup):
+        sim.step()
+    sim.timer = PhaseTimer()
+    iterations = 0
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    for _ in range(steps):
+        iterations += sim.step().iterations
+    wall = time.perf_counter() - wall0
+    cpu = time.process_time() - cpu0
+    phases = {name: 1e3 * sim.timer.seconds.get(name, 0.0) / steps for name in PHASES}
+    return {
+        "case": case,
+        "source": source,
+        "particles": sim.state.n,
+        "fluid": sim.state.count(0),
+        "spacing": sim.spacing,
+        "threads": numba.get_num_threads(),
+        "preconditioner": sim.config.solver.preconditioner,
+        "rtol": sim.config.solver.rtol,
+        "steps": steps,
+        "ms_per_step": 1e3 * wall / steps,
+        "cpu_ms_per_step": 1e3 * cpu / steps,
+        "particle_steps_per_second": sim.state.n * steps / wall,
+        "phase_ms_per_step": phases,
+        "other_ms_per_step": 1e3 * wall / steps - sum(phases.values()),
+        "ppe_iterations_mean": iterations / steps,
+        "ppe_builds": sim.solver.builds,
+        "peak_rss_mb": _peak_rss_mb(),
+        "baseline_rss_mb": baseline,
+    }
+
+
+def _child(threads: int, kwargs: dict[str, Any]) -> dict[str, Any]:
+    import numba
+
+    numba.set_num_threads(threads)
+    return bench_step(**kwargs)
+
+
+def bench_isolated(size: int, threads: int, **kwargs: Any) -> dict[str, Any]:
+    """:func:`bench_step` in a fresh process with ``threads`` numba threads."""
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(1) as pool:
+        return pool.apply(_child, (threads, {"size": size, **kwargs}))
+
+
+def machine() -> str:
+    """A one-line description of this machine (processor, cores, Python, numba)."""
+    import os
+
+    import numba
+
+    cpu = platform.processor() or platform.machine()
+    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+            f"numba {numba.__version__}")
+
+
+def markdown_table(rows: list[dict[str, Any]]) -> str:
+    """Benchmark rows as a Markdown table (phase columns in ms per step)."""
+    head = ["particles", "threads", "source", "ms/step", "particle-steps/s", "PPE it",
+            *PHASES, "other", "peak RSS MB"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [f"{r['particles']}", f"{r['threads']}", r["source"], f"{r['ms_per_step']:.2f}",
+                 f"{r['particle_steps_per_second']:,.0f}", f"{r['ppe_iterations_mean']:.1f}",
+                 *(f"{r['phase_ms_per_step'][p]:.2f}" for p in PHASES),
+                 f"{r['other_ms_per_step']:.2f}", f"{r['peak_rss_mb']:.0f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,112 @@
+"""The performance work must not move the physics (issue 5).
+
+* Forty dam-break steps match a reference written by the code before the
+  optimisations (commit a60d66d: one neighbour list, count + fill assembly,
+  Jacobi-CG, no particle sorting), with the old solver settings and with the
+  new defaults (AMG hierarchy reuse, Morton sorting), to the PPE's tolerance.
+* One and two numba threads give the same results (no race in any parallel loop).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mpsflow.cases import dam_break
+
+REFERENCE = Path(__file__).parent / "data" / "dam_break_step_reference.npz"
+#: The reference run: l0 = 10 mm (1496 particles), DDAF, fixed dt, 40 steps (t = 0.02 s).
+RUN = {"source": "ddaf", "spacing": 0.01, "time__dt_fixed": 5e-4}
+STEPS = 40
+
+
+def run_steps(**overrides) -> dict[str, np.ndarray]:
+    sim = dam_break(**RUN, **overrides)
+    for _ in range(STEPS):
+        sim.step()
+    order = np.argsort(sim.state.ids)
+    return {k: v[order] for k, v in sim.state.arrays().items()}
+
+
+@pytest.mark.parametrize("overrides", [
+    {"solver__preconditioner": "jacobi", "numerics__sort_interval": 0},
+    {},  # the defaults: AMG with hierarchy reuse, Morton sorting every 100 steps
+], ids=["old-settings", "defaults"])
+def test_dam_break_steps_match_pre_optimisation_reference(overrides) -> None:
+    ref = np.load(REFERENCE)
+    got = run_steps(**overrides)
+    order = np.argsort(ref["ids"])
+    assert np.array_equal(got["ids"], ref["ids"][order])
+    p_ref = ref["pressure"][order]
+    assert p_ref.max() > 1000.0  # the column presses on the floor: a real check
+    # PPE solved to rtol 1e-8: pressures agree to 1e-6 of their range (measured 1e-9)
+    np.testing.assert_allclose(got["pressure"], p_ref, rtol=0, atol=1e-6 * p_ref.max())
+    np.testing.assert_allclose(got["position"], ref["position"][order], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got["velocity"], ref["velocity"][order], rtol=0, atol=1e-7)
+
+
+THREADS_SCRIPT = """
+import json, sys, numba, numpy as np
+sys.path.insert(0, {tests!r})
+from test_performance import run_steps
+out = {{}}
+for threads in (1, 2):
+    numba.set_num_threads(threads)
+    out[threads] = run_steps()
+diff = {{k: float(np.max(np.abs(out[1][k].astype(float) - out[2][k].astype(float)), initial=0))
+        for k in out[1]}}
+print(json.dumps(diff))
+"""
+
+
+def test_one_and_two_threads_agree() -> None:
+    # Every parallel loop writes its own row, so 2 threads must reproduce 1 thread
+    # (measured: bit for bit). Run in a child process so that 2 threads exist even on
+    # a one-core machine.
+    env = dict(os.environ, NUMBA_NUM_THREADS="2")
+    script = THREADS_SCRIPT.format(tests=str(Path(__file__).parent))
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                          text=True, timeout=600, check=True)
+    diff = json.loads(done.stdout.strip().splitlines()[-1])
+    assert set(diff) >= {"position", "velocity", "pressure"}
+    assert all(v == 0.0 for v in diff.values()), diff
+
+
+def test_bench_command_reports_throughput_and_phases(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from mpsflow.cli import main
+    from mpsflow.integrator import PHASES
+
+    out = tmp_path / "bench.json"
+    result = CliRunner().invoke(main, ["bench", "--sizes", "300", "--threads", "1", "--steps",
+                                       "3", "--warmup", "1", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "particle-steps/s" in result.output
+    row = json.loads(out.read_text())["rows"][0]
+    assert row["threads"] == 1 and row["steps"] == 3 and row["particles"] > 250
+    assert row["particle_steps_per_second"] > 0 and row["peak_rss_mb"] >= row["baseline_rss_mb"] > 0
+    assert set(row["phase_ms_per_step"]) == set(PHASES)
+    assert sum(row["phase_ms_per_step"].values()) <= row["ms_per_step"]
+    bad = CliRunner().invoke(main, ["bench", "--source", "xdaf"])
+    assert bad.exit_code == 2 and "allowed" in bad.output
+
+
+def test_cpu_time_study_writes_table_and_does_not_repeat(tmp_path: Path) -> None:
+    from mpsflow.io import read_csv
+    from mpsflow.studies import run_study
+
+    files = run_study("cpu-time", tmp_path, reduced=True)
+    assert {f.name for f in files} == {"table_cpu_time.md", "table_cpu_time.csv"}
+    table = read_csv(tmp_path / "table_cpu_time.csv")
+    assert sorted(table["source"]) == ["bdaf", "ddaf", "pnd", "sdaf"]
+    assert np.all(table["cpu_s_per_10_steps"] > 0) and np.all(table["solve_ms"] > 0)
+    stamps = {p: p.stat().st_mtime_ns for p in (tmp_path / "rows").iterdir()}
+    run_study("cpu-time", tmp_path, reduced=True)
+    assert {p: p.stat().st_mtime_ns for p in (tmp_path / "rows").iterdir()} == stamps
