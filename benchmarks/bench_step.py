@@ -31,6 +31,7 @@ def main() -> None:
                         help="numerics.sort_interval (0: no Morton sorting)")
     parser.add_argument("--rtol", type=float, default=1e-8)
     parser.add_argument("--json", dest="json_path", default=None, help="write results as JSON")
+    parser.add_argument("--plot", default=None, help="write the log-log scaling plot (PNG)")
     args = parser.parse_args()
     overrides = {"solver.preconditioner": args.preconditioner, "solver.rtol": args.rtol,
                  "numerics.sort_interval": args.sort_interval}
@@ -46,6 +47,12 @@ def main() -> None:
             print(f"{r['particles']:>9} particles, {threads} thread(s): {r['ms_per_step']:.2f} "
                   f"ms/step, {r['particle_steps_per_second']:,.0f} particle-steps/s", flush=True)
     print(bench.markdown_table(rows))
+    for threads in args.threads:
+        sel = [r for r in rows if r["threads"] == threads]
+        print(f"{threads} thread(s): time per step ~ N^{bench.scaling_exponent(sel):.3f} "
+              f"over N = {sel[0]['particles']}..{sel[-1]['particles']}")
+    if args.plot:
+        bench.plot_scaling(rows, args.plot)
     if args.json_path:
         atomic_write_text(args.json_path, json.dumps(
             {"machine": bench.machine(), "settings": overrides, "rows": rows}, indent=1))

@@ -226,17 +226,17 @@ def find_pairs(position: np.ndarray, radius: float,
                ) -> tuple[np.ndarray, np.ndarray]:
     """Return the CSR neighbour list (indptr, indices) of all pairs i != j with r_ij < radius.
 
-    Rows are sorted by neighbour index; ``indptr`` has N + 1 entries. ``bounds``
-    (lower, upper) optionally limits the cell grid to the region where the
-    particles are expected (the simulation domain). Raises ValueError for
-    non-finite positions.
+    Rows are sorted by neighbour index; ``indptr`` (int64) has N + 1 entries and
+    ``indices`` are int32. ``bounds`` (lower, upper) optionally limits the cell grid
+    to the region where the particles are expected (the simulation domain). Raises
+    ValueError for non-finite positions.
     """
     if radius <= 0.0:
         raise ValueError(f"neighbour radius must be positive, got {radius}")
     position = np.ascontiguousarray(position, dtype=np.float64)
     n, dim = position.shape
     if n == 0:
-        return np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        return np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32)
     if not np.isfinite(position).all():
         bad = np.flatnonzero(~np.isfinite(position).all(axis=1))
         raise NonFinitePositionError(
@@ -250,7 +250,7 @@ def find_pairs(position: np.ndarray, radius: float,
     )
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(counts, out=indptr[1:])
-    indices = np.empty(indptr[-1], dtype=np.int64)
+    indices = np.empty(indptr[-1], dtype=np.int32)  # 4 bytes per pair (N < 2^31)
     _fill_pairs(
         position, lower, cell, shape, offsets, cell_start, cell_particles, r2max, indptr, indices
     )

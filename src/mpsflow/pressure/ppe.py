@@ -15,9 +15,10 @@ neighbours carry the Dirichlet value p_j = 0 and so contribute only to the
 diagonal. The matrix is symmetric, has non-positive off-diagonals and is
 diagonally dominant: an SPD M-matrix, solved by CG.
 
-Rows are assembled directly in CSR form by compiled code, parallel over rows:
-one pass writes each row into slots sized by its neighbour count, a second
-copies the used part of the slots into the CSR arrays; column indices are sorted.
+Rows are assembled directly in CSR form by compiled code: one pass, parallel
+over rows, writes each row into slots sized by its neighbour count; a serial
+pass moves the used part of the slots down in place and the arrays are shrunk
+to the entries (no second copy of the matrix); column indices are sorted.
 """
 
 from __future__ import annotations
@@ -92,14 +93,18 @@ def _fill_rows(position, kind, unknown, dirichlet, rows, indptr, indices, laplac
         counts[r] = pos - slot_ptr[r]
 
 
-@njit(cache=True, parallel=True)
-def _compact(slot_ptr, slot_cols, slot_vals, row_ptr, cols, vals):
-    """Copy the used part of every row's slots into the CSR arrays."""
-    for r in prange(row_ptr.shape[0] - 1):
+@njit(cache=True)
+def _compact(slot_ptr, row_ptr, cols, vals):
+    """Move the used part of every row's slots down to its CSR position, in place.
+
+    Serial in row order: a row's destination never lies past its source, so no
+    entry is overwritten before it is moved.
+    """
+    for r in range(row_ptr.shape[0] - 1):
         src = slot_ptr[r]
         for q in range(row_ptr[r], row_ptr[r + 1]):
-            cols[q] = slot_cols[src]
-            vals[q] = slot_vals[src]
+            cols[q] = cols[src]
+            vals[q] = vals[src]
             src += 1
 
 
@@ -153,17 +158,16 @@ def assemble_ppe(
             volume, re_lap, c_mps)
     slot_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
     np.cumsum(indptr[rows + 1] - indptr[rows] + 1, out=slot_ptr[1:])
-    slot_cols = np.empty(slot_ptr[-1], dtype=np.int32)
-    slot_vals = np.empty(slot_ptr[-1])
+    cols = np.empty(slot_ptr[-1], dtype=np.int32)
+    vals = np.empty(slot_ptr[-1])
     counts = np.empty(rows.shape[0], dtype=np.int64)
     dirichlet_sum = np.zeros(rows.shape[0])
-    _fill_rows(*args, compressibility_diagonal, slot_ptr, slot_cols, slot_vals, counts,
-               dirichlet_sum)
+    _fill_rows(*args, compressibility_diagonal, slot_ptr, cols, vals, counts, dirichlet_sum)
     row_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
     np.cumsum(counts, out=row_ptr[1:])
-    cols = np.empty(row_ptr[-1], dtype=np.int32)
-    vals = np.empty(row_ptr[-1])
-    _compact(slot_ptr, slot_cols, slot_vals, row_ptr, cols, vals)
+    _compact(slot_ptr, row_ptr, cols, vals)
+    cols.resize(row_ptr[-1], refcheck=False)  # shrink in place: the tail goes back to the OS
+    vals.resize(row_ptr[-1], refcheck=False)
     m = rows.shape[0]
     matrix = sp.csr_matrix((vals, cols, row_ptr), shape=(m, m))
     matrix.has_sorted_indices = True
