@@ -100,11 +100,16 @@ def test_output_folder_holding_a_run_is_refused(tmp_path: Path) -> None:
 def test_study_command_lists_and_rejects() -> None:
     listed = mpsflow("study")
     assert listed.returncode == 0
-    for name in ("hydrostatic-formulas", "hydrostatic-resolution", "hydrostatic-sensitivity",
-                 "martin-moyce"):
+    names = ("hydrostatic-formulas", "hydrostatic-resolution", "hydrostatic-sensitivity",
+             "martin-moyce", "dam-break-formulas", "zhou-1999", "cpu-time")
+    for name in names:
         assert name in listed.stdout
     bad = mpsflow("study", "no-such-study")
     assert bad.returncode == 2
     assert bad.stderr.strip().splitlines() == [
-        "error: unknown study 'no-such-study'; allowed: hydrostatic-formulas, "
-        "hydrostatic-resolution, hydrostatic-sensitivity, martin-moyce"]
+        f"error: unknown study 'no-such-study'; allowed: {', '.join(names)}"]
+    no_data = mpsflow("study", "martin-moyce", "--experiment", "nothing.csv")
+    assert no_data.returncode == 2
+    assert no_data.stderr.strip().splitlines() == [
+        "error: --experiment: study 'martin-moyce' takes no experiment file; studies that do: "
+        "dam-break-formulas"]

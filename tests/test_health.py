@@ -41,6 +41,11 @@ def fault_after(monkeypatch: pytest.MonkeyPatch, step: int, fault, before: bool 
     monkeypatch.setattr(simulation, "advance", advance)
 
 
+def at(state, particle_id: int) -> int:
+    """Index of the particle with id ``particle_id`` now (the run re-sorts the particles)."""
+    return int(np.flatnonzero(state.ids == particle_id)[0])
+
+
 def stopped_run(sim: Simulation, out: Path) -> SimulationError:
     with pytest.raises(SimulationError) as err:
         sim.run(out_dir=out)
@@ -70,7 +75,7 @@ def test_non_finite_pressure_stops_with_ids_and_saves_last_good_state(
     sim = cases.hydrostatic(end_time=0.02, **COARSE)
     victim = int(np.flatnonzero(sim.state.kind == FLUID)[7])
     vid = int(sim.state.ids[victim])
-    fault_after(monkeypatch, 12, lambda s: s.pressure.__setitem__(victim, np.nan))
+    fault_after(monkeypatch, 12, lambda s: s.pressure.__setitem__(at(s, vid), np.nan))
     err = stopped_run(sim, tmp_path / "r")
     message = str(err)
     assert message.startswith("step 12, t = 0.0024 s: non-finite pressure, position or velocity"
@@ -85,7 +90,8 @@ def test_nan_position_during_the_step_is_caught(monkeypatch: pytest.MonkeyPatch)
     sim = cases.hydrostatic(end_time=0.02, **COARSE)
     victim = int(np.flatnonzero(sim.state.kind == FLUID)[0])
     vid = int(sim.state.ids[victim])
-    fault_after(monkeypatch, 6, lambda s: s.velocity.__setitem__(victim, np.inf), before=True)
+    fault_after(monkeypatch, 6, lambda s: s.velocity.__setitem__(at(s, vid), np.inf),
+                before=True)
     with pytest.raises(SimulationError, match=r"^step 6, t = 0.0012 s: non-finite position "
                        r"during the step \(last finite position given\) at \d+ particles "
                        rf"\(ids \[{vid}, "):
@@ -169,7 +175,7 @@ def test_wall_crossing_is_reported_in_the_summary(monkeypatch: pytest.MonkeyPatc
     vid = int(sim.state.ids[victim])
 
     def push_through_left_wall(state):
-        state.position[victim, 0] = -1.5 * sim.spacing  # behind the first wall layer's centre
+        state.position[at(state, vid), 0] = -1.5 * sim.spacing  # behind the first wall layer
 
     fault_after(monkeypatch, 4, push_through_left_wall)
     result = sim.run()

@@ -333,7 +333,10 @@ def info(run_dir: Path) -> None:
               help="study folder (default: studies/<name>); rerunning resumes it")
 @click.option("--reduced", is_flag=True, help="coarse, short version (minutes, for checks)")
 @click.option("--workers", type=int, default=None, help="parallel runs (default: all cores)")
-def study(name: str | None, out_dir: Path | None, reduced: bool, workers: int | None) -> None:
+@click.option("--experiment", type=click.Path(path_type=Path), default=None,
+              help="measured data to overlay (dam-break-formulas: CSV time,pressure)")
+def study(name: str | None, out_dir: Path | None, reduced: bool, workers: int | None,
+          experiment: Path | None) -> None:
     """Run (or resume) study NAME and write its figures and tables; no NAME lists the studies."""
     from .studies import STUDIES, run_study
 
@@ -356,7 +359,8 @@ def study(name: str | None, out_dir: Path | None, reduced: bool, workers: int | 
 
     try:
         with progress:
-            files = run_study(name, out, reduced=reduced, workers=workers, progress=report)
+            files = run_study(name, out, reduced=reduced, workers=workers, progress=report,
+                              experiment=experiment)
     except ConfigError as exc:
         _fail(str(exc))
     except KeyboardInterrupt:

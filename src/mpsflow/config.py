@@ -90,10 +90,31 @@ class Obstacle(_Model):
 
 
 class Probe(_Model):
-    """A named measuring point."""
+    """A named measuring point; with ``sensor_size`` a wall pressure sensor (see mpsflow.probes)."""
 
     name: str = Field(pattern=r"^[A-Za-z][A-Za-z0-9_-]*$", description="probe name")
-    position: Vector = Field(description="position (m)")
+    position: Vector = Field(description="position (m); a sensor's centre on a wall's inner face")
+    sensor_size: float | None = Field(
+        None, gt=0, description="sensor face size (m): average the wall-adjacent particles "
+        "within sensor_size/2 of the position along the wall; default: kernel average")
+    sensor_normal: Vector | None = Field(
+        None, description="normal of the sensor's wall, pointing into the fluid (normalised)")
+
+    @model_validator(mode="after")
+    def _sensor(self) -> Probe:
+        if (self.sensor_size is None) != (self.sensor_normal is None):
+            raise ValueError("set both sensor_size and sensor_normal, or neither")
+        if self.sensor_normal is not None and not np.any(self.sensor_normal):
+            raise ValueError(f"sensor_normal = {self.sensor_normal}: must not be zero")
+        return self
+
+
+class HeightGauge(_Model):
+    """A vertical line through ``position`` along which the free-surface elevation is recorded."""
+
+    name: str = Field(pattern=r"^[A-Za-z][A-Za-z0-9_-]*$", description="gauge name")
+    position: Vector = Field(description="base point of the gauge, on the floor (m)")
+    width: float | None = Field(None, gt=0, description="width of the strip (m); default 2 l0")
 
 
 class Domain(_Model):
@@ -200,6 +221,7 @@ class CaseConfig(_Model):
     obstacles: list[Obstacle] = Field(default_factory=list)
     domain: Domain = Field(default_factory=Domain)
     probes: list[Probe] = Field(default_factory=list)
+    height_gauges: list[HeightGauge] = Field(default_factory=list)
     numerics: Numerics = Field(default_factory=Numerics)
     time: Time = Field(default_factory=Time)
     solver: Solver = Field(default_factory=Solver)
@@ -219,7 +241,11 @@ class CaseConfig(_Model):
         boxes += [(f"obstacles.{i}", o) for i, o in enumerate(self.obstacles)]
         for name, box in boxes:
             vectors += [(f"{name}.lower", box.lower), (f"{name}.upper", box.upper)]
-        vectors += [(f"probes.{i}.position", p.position) for i, p in enumerate(self.probes)]
+        for i, p in enumerate(self.probes):
+            vectors += [(f"probes.{i}.position", p.position),
+                        (f"probes.{i}.sensor_normal", p.sensor_normal)]
+        vectors += [(f"height_gauges.{i}.position", g.position)
+                    for i, g in enumerate(self.height_gauges)]
         vectors += [("domain.lower", self.domain.lower), ("domain.upper", self.domain.upper)]
         for name, vec in vectors:
             if vec is not None and len(vec) != d:
@@ -259,13 +285,15 @@ class CaseConfig(_Model):
                 if dt is not None and h.dt_min > dt:
                     raise ConfigError(f"health.dt_min = {h.dt_min:g}: above {name} = {dt:g}; "
                                       "every step would stop the run")
-        for i, p in enumerate(self.probes):
+        points = [(f"probes.{i}", p) for i, p in enumerate(self.probes)]
+        points += [(f"height_gauges.{i}", g) for i, g in enumerate(self.height_gauges)]
+        for where, p in points:
             if any(x < lo or x > hi for x, lo, hi in zip(p.position, lower, upper, strict=True)):
-                raise ConfigError(f"probes.{i}.position = {p.position}: outside the domain "
+                raise ConfigError(f"{where}.position = {p.position}: outside the domain "
                                   f"{lower.tolist()}..{upper.tolist()}")
-        names = [p.name for p in self.probes]
+        names = [p.name for _, p in points]
         if len(set(names)) != len(names):
-            raise ConfigError(f"probes: names must be unique, got {names}")
+            raise ConfigError(f"probes, height_gauges: names must be unique, got {names}")
         return self
 
     def check_spacing(self, l0: float) -> None:

@@ -89,7 +89,8 @@ class HealthMonitor:
     ``max_speed`` (m/s) and ``dt_min`` (s) are the resolved limits (None switches a
     check off); ``initial_fluid`` is the fluid count the lost fraction refers to;
     ``tank_bounds`` are the centre lines of the tank's first wall layers (lower,
-    upper; the top is open) or None without a tank.
+    upper), except that the last upper component is the height of the walls' top
+    (the top is open), or None without a tank.
     """
 
     def __init__(self, *, max_speed: float | None, dt_min: float | None,
@@ -178,6 +179,7 @@ class HealthMonitor:
             if not mask.any():
                 return
             bad = np.flatnonzero(mask)
+        bad = bad[np.argsort(state.ids[bad], kind="stable")]  # by id, whatever the order
         ids = state.ids[bad][:5].tolist()
         pos = _vec(state.position[bad[0]])
         self._fail(HealthEvent(
@@ -192,7 +194,7 @@ class HealthMonitor:
         self._check_speed(state, step, time)
         self._check_ppe(step, time, converged, iterations, residual)
         self._check_lost(step, time, lost, removed_ids, removed_positions)
-        self._check_walls(state, step, time)
+        self._check_walls(state, step, time, removed_ids, removed_positions)
 
     def _check_speed(self, state: ParticleState, step: int, time: float) -> None:
         if self.max_speed is None:
@@ -256,33 +258,51 @@ class HealthMonitor:
                 f"{_when(step, time)}: {removed_ids.size} fluid particles left the domain "
                 f"{box} (ids {ids}, first at {pos})", False, ids, pos, float(fraction)))
 
-    def _check_walls(self, state: ParticleState, step: int, time: float) -> None:
+    def _check_walls(self, state: ParticleState, step: int, time: float,
+                     removed_ids: np.ndarray, removed_positions: np.ndarray) -> None:
+        """Wall crossings among the particles in the state and those just removed (a particle
+        that went through a wall and left the domain in the same step still counts)."""
         mask = self.beyond_walls(state)
         self.crossed_now = int(mask.sum())
-        if not self.crossed_now:
-            return
-        ids = state.ids[mask]
-        new = [int(i) for i in ids if int(i) not in self.crossed_ids]
+        ids = [int(i) for i in state.ids[mask]]
+        positions = state.position[mask]
+        if removed_ids.size and self.tank_bounds is not None:
+            gone = self._outside_walls(removed_positions)
+            ids += [int(i) for i in removed_ids[gone]]
+            positions = np.concatenate([positions, removed_positions[gone]])
+        new = [i for i in ids if i not in self.crossed_ids]
         if not new:
             return
         first_run = not self.crossed_ids
         self.crossed_ids.update(new)
         if first_run:
-            k = np.flatnonzero(mask)[0]
+            k = ids.index(new[0])
             self._record(HealthEvent(
                 "wall_crossing", step, time,
                 f"{_when(step, time)}: {len(new)} fluid particles passed the centre line of "
                 f"the tank's first wall layer (ids {new[:5]}, first at "
-                f"{_vec(state.position[k])})", False, new[:5], _vec(state.position[k])))
+                f"{_vec(positions[k])})", False, new[:5], _vec(positions[k])))
+
+    def _outside_walls(self, position: np.ndarray) -> np.ndarray:
+        """Mask of positions below the walls' top and beyond the first wall layers' centre
+        lines (requires a tank)."""
+        assert self.tank_bounds is not None
+        lower, upper = self.tank_bounds
+        inside = (position >= lower).all(axis=1) & (position[:, :-1] <= upper[:-1]).all(axis=1)
+        return ~inside & (position[:, -1] < upper[-1])
 
     def beyond_walls(self, state: ParticleState) -> np.ndarray:
-        """Mask of fluid particles beyond the centre line of the tank's first wall layer."""
+        """Mask of fluid particles below the walls' top and beyond the centre line of the
+        tank's first wall layer.
+
+        Water passing over the top of a wall is not inside a wall; once it falls outside
+        the tank it would count, so a case in which water overtops the walls ends its
+        domain within the walls' thickness (the dam-break cases do), which removes it as
+        lost while it is still above them.
+        """
         if self.tank_bounds is None:
             return np.zeros(state.n, dtype=bool)
-        lower, upper = self.tank_bounds
-        pos = state.position
-        inside = (pos >= lower).all(axis=1) & (pos[:, :-1] <= upper[:-1]).all(axis=1)
-        return (state.kind == FLUID) & ~inside
+        return (state.kind == FLUID) & self._outside_walls(state.position)
 
     def report(self) -> dict[str, Any]:
         """Summary entries: the event list, suppressed counts and wall crossings."""

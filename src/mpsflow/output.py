@@ -319,7 +319,7 @@ class ResultsWriter:
         self.log.add(frame_line(sim, len(self.frames) - 1, info))
 
     def _write_tables(self, sim: Simulation) -> None:
-        if sim.probes.names:
+        if sim.probes.active:
             io.write_csv(self.out_dir / "probes.csv", sim.probes.columns())
         io.write_csv(self.out_dir / "steps.csv",
                      {name: np.asarray(values) for name, values in self.steps.items()})

@@ -36,7 +36,7 @@ from .health import DT_MIN_FRACTION, HealthMonitor, SimulationError
 from .integrator import PHASES, PhaseTimer, Scheme, StepInfo, advance, make_solver, outside_fluid
 from .neighbors import NeighborList, NonFinitePositionError, morton_order
 from .particles import DUMMY, FLUID, WALL, ParticleState
-from .probes import ProbeRecorder
+from .probes import HeightGauge, ProbeRecorder, Sensor
 
 #: dt_max default per metre of spacing (equations.md section 15): 0.01 s/m x l0.
 DT_MAX_PER_SPACING: float = 0.01
@@ -153,9 +153,21 @@ class Simulation:
         if self.state.count(FLUID) == 0:
             raise ConfigError("fluid: the fluid blocks hold no particles at this spacing")
         self.domain_lower, self.domain_upper = self.config.domain_box()
-        self.probes = ProbeRecorder([p.name for p in self.config.probes],
-                                    [p.position for p in self.config.probes],
-                                    self.scheme.h, self.scheme.alpha)
+        probes = self.config.probes
+        self.probes = ProbeRecorder(
+            [p.name for p in probes], [p.position for p in probes], self.scheme.h,
+            self.scheme.alpha, l0,
+            [None if p.sensor_size is None or p.sensor_normal is None
+             else Sensor(p.sensor_size, p.sensor_normal)
+             for p in probes],
+            [HeightGauge(g.name, g.position, g.width or 2.0 * l0)
+             for g in self.config.height_gauges])
+        for k in self.probes.uncovered_sensors(self.state):
+            p = probes[k]
+            raise ConfigError(
+                f"probes.{k}: the sensor at {p.position} (sensor_normal {p.sensor_normal}) "
+                "covers no particle of a first wall layer; put the position on a wall's inner "
+                "face with sensor_normal pointing into the fluid")
         self.time = 0.0
         self.step_count = 0
         self.lost = 0
@@ -181,8 +193,9 @@ class Simulation:
             max_speed = health.speed_factor * self.config.reference_speed()
         tank_bounds = None
         if self.config.tank is not None:
-            tank_bounds = (np.asarray(self.config.tank.lower) - 0.5 * l0,
-                           np.asarray(self.config.tank.upper) + 0.5 * l0)
+            upper = np.asarray(self.config.tank.upper) + 0.5 * l0
+            upper[-1] = self.config.tank.upper[-1]  # the wall top
+            tank_bounds = (np.asarray(self.config.tank.lower) - 0.5 * l0, upper)
         #: The run-time health checks with their resolved limits.
         self.health = HealthMonitor(
             max_speed=max_speed, dt_min=dt_min, max_lost_fraction=health.max_lost_fraction,
@@ -415,7 +428,7 @@ class Simulation:
             getattr(s, "start", lambda sim: None)(self)
         probe_dt = self.config.output.probe_interval
         if self.next_probe is None:
-            self.next_probe = _next_multiple(self.time, probe_dt) if self.probes.names else np.inf
+            self.next_probe = _next_multiple(self.time, probe_dt) if self.probes.active else np.inf
         wall_last = _time.perf_counter()
         eps = 1e-9 * max(end, 1.0)
         status = "completed"

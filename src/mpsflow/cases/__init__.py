@@ -20,6 +20,7 @@ from ..simulation import Simulation
 from .dam_break import dam_break_config
 from .hydrostatic import hydrostatic_config
 from .martin_moyce import martin_moyce_config
+from .zhou import zhou_config
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,11 @@ CASES: dict[str, CaseInfo] = {
         "martin-moyce",
         "Martin & Moyce / Koshizuka & Oka column collapse: L x 2L column, L = 0.146 m, 4L tank",
         martin_moyce_config,
+    ),
+    "zhou-1999": CaseInfo(
+        "zhou-1999",
+        "Zhou et al. (1999) dam break: 1.2 m x 0.6 m column, 3.22 m tank; wall pressure, heights",
+        zhou_config,
     ),
 }
 

@@ -3,6 +3,9 @@
 ``STUDIES`` maps a study name to a :class:`Study`; :func:`run_study` runs the
 unfinished runs of a study in parallel (see :mod:`.runner`) and then its
 analysis, which writes PNG figures and Markdown/CSV tables into the study folder.
+A study that compares with measurements a user supplies (``read_experiment``)
+takes the file as ``run_study(..., experiment=PATH)``; it is checked before any
+run starts.
 """
 
 from __future__ import annotations
@@ -11,18 +14,26 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from . import cpu_time, dam_break, hydrostatic
 from .runner import ProgressHook, RunSpec, run_all
 
 
 @dataclass(frozen=True)
 class Study:
-    """A named set of runs and the analysis of their results."""
+    """A named set of runs and the analysis of their results.
+
+    ``analyze(folders, out, reduced)`` writes the figures and tables; a study with
+    ``read_experiment`` (path -> measured columns, raising ConfigError) is called as
+    ``analyze(folders, out, reduced, experiment=data)`` when a file is given.
+    """
 
     name: str
     description: str
     specs: Callable[[bool], list[RunSpec]] | None = None
-    analyze: Callable[[dict[str, Path], Path, bool], list[Path]] | None = None
+    analyze: Callable[..., list[Path]] | None = None
+    read_experiment: Callable[[Path], dict[str, np.ndarray]] | None = None
     #: A study that is not a set of simulation runs (``cpu-time``: benchmarks) does all
     #: its work in ``run(out, reduced, workers, progress)``; it has no ``specs`` and
     #: ``analyze``.
@@ -46,6 +57,15 @@ STUDIES: dict[str, Study] = {
         "martin-moyce",
         "column collapse front against Martin & Moyce (1952), per formula and resolution",
         dam_break.martin_moyce_specs, dam_break.analyze_martin_moyce),
+    "dam-break-formulas": Study(
+        "dam-break-formulas",
+        "Hu & Kashiwagi dam break, pnd/bdaf/ddaf/sdaf: p and source at A, fields (Figs 8-10); "
+        "--experiment time,pressure CSV",
+        dam_break.formulas_specs, dam_break.analyze_formulas, dam_break.read_pressure_experiment),
+    "zhou-1999": Study(
+        "zhou-1999",
+        "Zhou et al. (1999) dam break at 20 and 10 mm: wall pressure, water heights, impact table",
+        dam_break.zhou_specs, dam_break.analyze_zhou),
     "cpu-time": Study(
         "cpu-time",
         "CPU time of 10 dam-break steps per formula, 5k-50k particles, 1 thread and all cores "
@@ -55,20 +75,36 @@ STUDIES: dict[str, Study] = {
 
 
 def run_study(name: str, out_dir: str | Path, reduced: bool = False, workers: int | None = None,
-              progress: ProgressHook | None = None) -> list[Path]:
-    """Run (or resume) study ``name`` into ``out_dir`` and write its figures and tables."""
-    if name not in STUDIES:
-        from ..config import ConfigError
+              progress: ProgressHook | None = None, experiment: str | Path | None = None
+              ) -> list[Path]:
+    """Run (or resume) study ``name`` into ``out_dir`` and write its figures and tables.
 
+    ``experiment`` is a file of measured data for a study that takes one (e.g.
+    ``dam-break-formulas``: CSV with columns time in s, pressure in Pa); it is read
+    and checked before the runs start. Raises ConfigError (one line) for an unknown
+    study, a study that takes no experiment file, or a bad file.
+    """
+    from ..config import ConfigError
+
+    if name not in STUDIES:
         raise ConfigError(f"unknown study {name!r}; allowed: {', '.join(STUDIES)}")
     study = STUDIES[name]
+    measured = None
+    if experiment is not None:
+        if study.read_experiment is None:
+            takes = [s.name for s in STUDIES.values() if s.read_experiment is not None]
+            raise ConfigError(f"--experiment: study {name!r} takes no experiment file; "
+                              f"studies that do: {', '.join(takes)}")
+        measured = study.read_experiment(Path(experiment))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if study.run is not None:
         return study.run(out, reduced, workers, progress)
     assert study.specs is not None and study.analyze is not None
     folders = run_all(study.specs(reduced), out, workers=workers, progress=progress)
-    return study.analyze(folders, out, reduced)
+    if measured is None:
+        return study.analyze(folders, out, reduced)
+    return study.analyze(folders, out, reduced, experiment=measured)
 
 
 __all__ = ["STUDIES", "Study", "RunSpec", "run_all", "run_study"]

@@ -201,10 +201,11 @@ TABLE_COLUMNS: dict[str, str] = {
 }
 
 
-def write_table(rows: dict[str, dict[str, Any]], out: Path, stem: str) -> list[Path]:
-    """Write ``rows`` (label -> metrics) as Markdown and CSV tables."""
-    keys = list(TABLE_COLUMNS)
-    lines = ["| run | " + " | ".join(TABLE_COLUMNS[k] for k in keys) + " |",
+def write_table(rows: dict[str, dict[str, Any]], out: Path, stem: str,
+                columns: dict[str, str] = TABLE_COLUMNS) -> list[Path]:
+    """Write ``rows`` (label -> metrics) as Markdown and CSV tables of ``columns`` (key -> head)."""
+    keys = list(columns)
+    lines = ["| run | " + " | ".join(columns[k] for k in keys) + " |",
              "|---" * (len(keys) + 1) + "|"]
     for label, row in rows.items():
         cells = []
@@ -255,15 +256,19 @@ def plot_series(folders: dict[str, Path], column: str, ylabel: str, out: Path,
 
 
 def plot_snapshots(grid: list[list[tuple[str, Path, float]]], out: Path, vmax: float,
-                   title: str) -> Path:
-    """Particles coloured by pressure, one colour scale for all panels (paper Figs 4, 6).
+                   title: str, width: float = WIDTH, top: float = 0.6,
+                   panel: tuple[float, float] = (2.2, 2.9), surface: bool = True) -> Path:
+    """Particles coloured by pressure, one colour scale for all panels (paper Figs 4, 6, 10).
 
     ``grid`` holds rows of panels (label, run folder, time); each panel shows the frame
-    nearest that time, wall particles in grey and the surface height as a red line.
+    nearest that time in x from 0 to ``width`` and y up to ``top`` (m, plus 4 l0 of wall),
+    wall particles in grey and, with ``surface``, the surface height as a red line.
+    ``panel`` is the size of one panel (inches).
     """
     plt = _plt()
     nrow, ncol = len(grid), max(len(r) for r in grid)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(2.2 * ncol + 1.0, 2.9 * nrow), squeeze=False)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(panel[0] * ncol + 1.0, panel[1] * nrow),
+                             squeeze=False)
     scatter = None
     for r, row in enumerate(grid):
         for c, (label, run_dir, time) in enumerate(row):
@@ -272,20 +277,24 @@ def plot_snapshots(grid: list[list[tuple[str, Path, float]]], out: Path, vmax: f
             pts, kind = frame["points"], frame["kind"]
             fluid = kind == FLUID
             l0 = spacing_of(run_dir)
-            ax.set_xlim(-4 * l0, WIDTH + 4 * l0)
-            ax.set_ylim(-4 * l0, 0.6)
+            ax.set_xlim(-4 * l0, width + 4 * l0)
+            ax.set_ylim(-4 * l0, top)
             ax.set_aspect("equal")
             fig.canvas.draw()
             width_pt = ax.get_window_extent().width * 72.0 / fig.dpi
-            size = (0.9 * width_pt * l0 / (WIDTH + 8 * l0)) ** 2  # one particle diameter
+            size = (0.9 * width_pt * l0 / (width + 8 * l0)) ** 2  # one particle diameter
             ax.scatter(pts[kind == WALL, 0], pts[kind == WALL, 1], s=size, c="0.6", marker="s",
                        lw=0)
             scatter = ax.scatter(pts[fluid, 0], pts[fluid, 1], s=size, c=frame["pressure"][fluid],
                                  cmap="viridis", vmin=0.0, vmax=vmax, lw=0)
-            height = metrics.surface_height(pts[fluid, 0], pts[fluid, 1], 0.1 * WIDTH,
-                                            0.9 * WIDTH, 2 * l0)
-            ax.axhline(height, color="r", lw=0.6)
-            ax.set_title(f"{label}, t = {t:.2f} s\nsurface {1e3 * height:.1f} mm", fontsize=7)
+            if surface:
+                height = metrics.surface_height(pts[fluid, 0], pts[fluid, 1], 0.1 * WIDTH,
+                                                0.9 * WIDTH, 2 * l0)
+                ax.axhline(height, color="r", lw=0.6)
+                ax.set_title(f"{label}, t = {t:.2f} s\nsurface {1e3 * height:.1f} mm",
+                             fontsize=7)
+            else:
+                ax.set_title(f"{label}, t = {t:.2f} s", fontsize=7)
             ax.set_xticks([])
             ax.set_yticks([])
         for c in range(len(row), ncol):

@@ -8,6 +8,8 @@
   the deviation of a pressure field from hydrostatics.
 * ``surface_height``: robust free-surface height: the median over x-bins of the
   highest fluid particle in each bin (single splashed particles do not move it).
+* ``first_peak``: arrival (first sample above a threshold) and the first impact
+  peak (the largest sample within a window after the arrival) of a time series.
 """
 
 from __future__ import annotations
@@ -54,3 +56,20 @@ def surface_height(x: np.ndarray, y: np.ndarray, lower: float, upper: float,
     index = np.digitize(x, edges) - 1
     tops = [y[index == k].max() for k in range(len(edges) - 1) if np.any(index == k)]
     return float(np.median(tops)) if tops else float("nan")
+
+
+def first_peak(time: np.ndarray, series: np.ndarray, threshold: float, window: float
+               ) -> tuple[float, float, float]:
+    """(arrival time, peak time, peak value) of the first impact in ``series``.
+
+    The arrival is the first sample above ``threshold``; the peak is the largest
+    sample in [arrival, arrival + window]. All NaN when the series never exceeds
+    the threshold.
+    """
+    above = np.flatnonzero(np.nan_to_num(series, nan=-np.inf) > threshold)
+    if above.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    arrival = float(time[above[0]])
+    inside = np.flatnonzero((time >= arrival) & (time <= arrival + window))
+    k = inside[int(np.nanargmax(series[inside]))]
+    return arrival, float(time[k]), float(series[k])
