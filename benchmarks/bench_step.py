@@ -49,6 +49,8 @@ def main() -> None:
     print(bench.markdown_table(rows))
     for threads in args.threads:
         sel = [r for r in rows if r["threads"] == threads]
+        if len(sel) < 2:
+            continue
         print(f"{threads} thread(s): time per step ~ N^{bench.scaling_exponent(sel):.3f} "
               f"over N = {sel[0]['particles']}..{sel[-1]['particles']}")
     if args.plot:
