@@ -355,12 +355,19 @@ def study(name: str | None, out_dir: Path | None, reduced: bool, workers: int | 
     task = progress.add_task("study", total=None, last="")
 
     def report(done: int, total: int, label: str) -> None:
+        # the bar appears with the first run, so an error found before (an experiment
+        # file, say) is the only line printed
+        if not progress.live.is_started:
+            progress.start()
         progress.update(task, completed=done, total=total, last=label)
 
     try:
-        with progress:
+        try:
             files = run_study(name, out, reduced=reduced, workers=workers, progress=report,
                               experiment=experiment)
+        finally:
+            if progress.live.is_started:
+                progress.stop()
     except ConfigError as exc:
         _fail(str(exc))
     except KeyboardInterrupt:
