@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import json
+import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 from PIL import Image
 
+from mpsflow.cases import case_config
 from mpsflow.io import read_csv
+from mpsflow.simulation import Simulation
 from mpsflow.studies import STUDIES, run_study
-from mpsflow.studies.runner import run_all
+from mpsflow.studies.runner import execute, run_all
 
 #: Bounds on the average pressure error at P (time mean of |p - exact| / exact, t > 0.2 s)
 #: in the reduced studies (l0 = 30 mm, 0.3 s). Measured: bdaf 2.5 %, ddaf 1.9 %, sdaf 3.1 %;
@@ -98,3 +103,39 @@ def test_martin_moyce_front_within_15_percent(tmp_path: Path) -> None:
                               table["points_to_t2"], strict=True):
         assert used >= 3, run  # the comparison covers the experiment's points up to t* = 2
         assert dev < 15.0, (run, dev)
+
+
+class _StopAfter:
+    """Callback that asks the run to stop after ``steps`` steps (as a signal would)."""
+
+    def __init__(self, steps: int) -> None:
+        self.steps = steps
+
+    def after_step(self, sim, info) -> None:
+        if sim.step_count == self.steps:
+            sim.request_stop("test")
+
+
+def test_interrupted_run_continues_from_its_checkpoint(tmp_path: Path) -> None:
+    spec = next(s for s in STUDIES["hydrostatic-formulas"].specs(True) if s.label == "ddaf")
+    straight = tmp_path / "straight"
+    execute(spec, str(straight))
+    cut = tmp_path / "runs" / spec.label
+    partial = Simulation(case_config(spec.case, dict(spec.overrides)))
+    assert partial.run(out_dir=cut, callbacks=[_StopAfter(40)]).status == "interrupted"
+    execute(spec, str(cut))
+    assert "resumed from checkpoint.npz at step 40" in (cut / "run.log").read_text()
+    assert json.loads((cut / "summary.json").read_text())["status"] == "completed"
+    a, b = read_csv(straight / "probes.csv"), read_csv(cut / "probes.csv")
+    assert np.array_equal(a["P.pressure"], b["P.pressure"])  # continued, not restarted
+
+
+def test_run_of_another_configuration_is_replaced_not_resumed(tmp_path: Path) -> None:
+    specs = {s.label: s for s in STUDIES["hydrostatic-formulas"].specs(True)}
+    folder = tmp_path / "runs" / "ddaf"
+    other = Simulation(case_config(specs["bdaf"].case, dict(specs["bdaf"].overrides)))
+    other.run(out_dir=folder, callbacks=[_StopAfter(5)])
+    execute(specs["ddaf"], str(folder))
+    assert "resumed" not in (folder / "run.log").read_text()
+    stored = tomllib.loads((folder / "config.toml").read_text())
+    assert stored["numerics"]["source"] == "ddaf"

@@ -5,7 +5,8 @@ label) and an analysis that turns the finished runs into figures and tables.
 Each run gets its own results folder ``<out>/runs/<label>``. A run counts as
 finished when that folder holds ``summary.json`` and a ``config.toml`` equal to
 the one the spec resolves to now; finished runs are skipped, so rerunning a
-study only runs what is missing or changed, and an interrupted study resumes.
+study only runs what is missing or changed, and an interrupted study resumes: a
+run that was cut off continues from its latest checkpoint.
 Runs go to a process pool (one numba thread per process, one process per core).
 """
 
@@ -24,6 +25,7 @@ from typing import Any
 
 from .. import io
 from ..cases import case_config
+from ..checkpoint import CHECKPOINT_NAME
 from ..config import ConfigError, to_dict, validate_config
 from ..simulation import Simulation, SimulationError, resolve_config
 
@@ -70,11 +72,7 @@ def is_finished(spec: RunSpec, run_dir: Path) -> bool:
                 return False
         except (OSError, ValueError):
             return False
-    try:  # compared as validated configurations, so options added later take their defaults
-        stored = to_dict(validate_config(tomllib.loads(config.read_text())))
-    except (OSError, tomllib.TOMLDecodeError, ConfigError):
-        return False
-    return stored == spec.resolved()
+    return _same_config(spec, run_dir)
 
 
 def _init_worker() -> None:
@@ -83,12 +81,40 @@ def _init_worker() -> None:
     numba.set_num_threads(1)
 
 
+def _same_config(spec: RunSpec, run_dir: Path) -> bool:
+    """True when ``run_dir/config.toml`` is the configuration of ``spec``.
+
+    Compared as validated configurations, so options added later take their defaults.
+    """
+    try:
+        stored = to_dict(validate_config(tomllib.loads((run_dir / "config.toml").read_text())))
+    except (OSError, tomllib.TOMLDecodeError, ConfigError):
+        return False
+    return stored == spec.resolved()
+
+
+def _resumable(spec: RunSpec, run_dir: Path) -> Simulation | None:
+    """The interrupted run of ``spec`` in ``run_dir``, ready to continue, or None."""
+    if not (run_dir / CHECKPOINT_NAME).exists() or not _same_config(spec, run_dir):
+        return None
+    try:
+        return Simulation.resume(run_dir)
+    except ConfigError:  # an unreadable or foreign checkpoint: start again
+        return None
+
+
 def execute(spec: RunSpec, run_dir: str) -> str:
-    """Run one spec into ``run_dir`` (replacing an unfinished run there); return the label."""
+    """Run one spec into ``run_dir`` and return its label.
+
+    An interrupted run of the same configuration there (killed, or stopped by a signal)
+    continues from its latest checkpoint; anything else there is replaced.
+    """
     path = Path(run_dir)
-    if path.exists():
-        shutil.rmtree(path)
-    sim = Simulation(case_config(spec.case, dict(spec.overrides)))
+    sim = _resumable(spec, path)
+    if sim is None:
+        if path.exists():
+            shutil.rmtree(path)
+        sim = Simulation(case_config(spec.case, dict(spec.overrides)))
     try:
         sim.run(out_dir=path)
     except SimulationError as exc:
