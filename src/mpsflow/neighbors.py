@@ -31,6 +31,16 @@ class NonFinitePositionError(ValueError):
         self.indices = indices
 
 
+@njit(cache=True, inline="always")
+def squared_distance(position, i, j):
+    """|r_j - r_i|^2 of particles i and j (rows of ``position``), in any dimension."""
+    r2 = 0.0
+    for k in range(position.shape[1]):
+        dx = position[j, k] - position[i, k]
+        r2 += dx * dx
+    return r2
+
+
 @njit(cache=True)
 def _bin_particles(position, lower, cell_size, shape):
     """Counting sort of particles into cells; returns (cell_of, cell_start, cell_particles)."""
@@ -89,10 +99,7 @@ def _count_pairs(position, lower, cell_size, shape, offsets, cell_start, cell_pa
                 j = cell_particles[s]
                 if j == i:
                     continue
-                r2 = 0.0
-                for k in range(d):
-                    dx = position[j, k] - position[i, k]
-                    r2 += dx * dx
+                r2 = squared_distance(position, i, j)
                 if r2 < r2max:
                     count += 1
         counts[i] = count
@@ -127,10 +134,7 @@ def _fill_pairs(
                 j = cell_particles[s]
                 if j == i:
                     continue
-                r2 = 0.0
-                for k in range(d):
-                    dx = position[j, k] - position[i, k]
-                    r2 += dx * dx
+                r2 = squared_distance(position, i, j)
                 if r2 < r2max:
                     indices[pos] = j
                     pos += 1
@@ -141,16 +145,13 @@ def _fill_pairs(
 
 @njit(cache=True, parallel=True)
 def _count_within(position, indptr, indices, r2max):
-    n, d = position.shape
+    n = position.shape[0]
     counts = np.zeros(n, dtype=np.int64)
     for i in prange(n):
         c = 0
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
-            r2 = 0.0
-            for k in range(d):
-                dx = position[j, k] - position[i, k]
-                r2 += dx * dx
+            r2 = squared_distance(position, i, j)
             if r2 < r2max:
                 c += 1
         counts[i] = c
@@ -159,15 +160,12 @@ def _count_within(position, indptr, indices, r2max):
 
 @njit(cache=True, parallel=True)
 def _fill_within(position, indptr, indices, r2max, sub_ptr, sub_indices):
-    n, d = position.shape
+    n = position.shape[0]
     for i in prange(n):
         q = sub_ptr[i]
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
-            r2 = 0.0
-            for k in range(d):
-                dx = position[j, k] - position[i, k]
-                r2 += dx * dx
+            r2 = squared_distance(position, i, j)
             if r2 < r2max:
                 sub_indices[q] = j
                 q += 1

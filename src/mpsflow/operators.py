@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit, prange
 
 from .kernels import mps_weight, quadratic_dw, quadratic_w
+from .neighbors import squared_distance
 from .particles import DUMMY, FLUID
 
 #: Divergence formula codes used by :func:`divergence` (equations.md section 6).
@@ -54,7 +55,7 @@ def lattice_constants(l0: float, re: float, dim: int) -> tuple[float, float]:
 @njit(cache=True, parallel=True)
 def pnd(position, kind, indptr, indices, re):
     """Particle number density n_i = sum_{j != i} w(r_ij) (section 3); all kinds count as j."""
-    n, d = position.shape
+    n = position.shape[0]
     out = np.zeros(n)
     for i in prange(n):
         if kind[i] == DUMMY:
@@ -62,10 +63,7 @@ def pnd(position, kind, indptr, indices, re):
         s = 0.0
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
-            r2 = 0.0
-            for k in range(d):
-                dx = position[j, k] - position[i, k]
-                r2 += dx * dx
+            r2 = squared_distance(position, i, j)
             s += mps_weight(np.sqrt(r2), re)
         out[i] = s
     return out
@@ -77,7 +75,7 @@ def sph_density(position, kind, indptr, indices, h, alpha, mass):
 
     Neighbours j are fluid and wall particles (dummies excluded, section 15).
     """
-    n, d = position.shape
+    n = position.shape[0]
     out = np.zeros(n)
     w0 = quadratic_w(0.0, h, alpha)
     for i in prange(n):
@@ -88,10 +86,7 @@ def sph_density(position, kind, indptr, indices, h, alpha, mass):
             j = indices[p]
             if kind[j] == DUMMY:
                 continue
-            r2 = 0.0
-            for k in range(d):
-                dx = position[j, k] - position[i, k]
-                r2 += dx * dx
+            r2 = squared_distance(position, i, j)
             s += quadratic_w(np.sqrt(r2), h, alpha)
         out[i] = mass * s
     return out
@@ -118,10 +113,7 @@ def divergence(position, velocity, kind, density, indptr, indices, h, alpha, mas
             j = indices[p]
             if kind[j] == DUMMY:
                 continue
-            r2 = 0.0
-            for k in range(d):
-                dx = position[i, k] - position[j, k]
-                r2 += dx * dx
+            r2 = squared_distance(position, i, j)
             r = np.sqrt(r2)
             if r >= 2.0 * h or r == 0.0:
                 continue
@@ -164,7 +156,7 @@ def sph_laplacian(position, field, kind, indptr, indices, h, alpha, eta, volume)
     <lap phi>_i = sum_j 2 V (phi_i - phi_j) F_ij with uniform volume V = m / rho0 (which
     keeps the PPE matrix symmetric); fluid and wall neighbours, dummy rows 0.
     """
-    n, d = position.shape
+    n = position.shape[0]
     out = np.zeros(n)
     for i in prange(n):
         if kind[i] == DUMMY:
@@ -174,10 +166,7 @@ def sph_laplacian(position, field, kind, indptr, indices, h, alpha, eta, volume)
             j = indices[p]
             if kind[j] == DUMMY:
                 continue
-            r2 = 0.0
-            for k in range(d):
-                dx = position[j, k] - position[i, k]
-                r2 += dx * dx
+            r2 = squared_distance(position, i, j)
             r = np.sqrt(r2)
             if r >= 2.0 * h:
                 continue
@@ -203,10 +192,7 @@ def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
             continue
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
-            r2 = 0.0
-            for k in range(d):
-                dx = position[j, k] - position[i, k]
-                r2 += dx * dx
+            r2 = squared_distance(position, i, j)
             w = mps_weight(np.sqrt(r2), re)
             if w == 0.0:
                 continue
@@ -233,20 +219,14 @@ def mps_gradient(position, pressure, kind, indptr, indices, re, n0):
             j = indices[p]
             if kind[j] == DUMMY:
                 continue
-            r2 = 0.0
-            for k in range(d):
-                dx = position[j, k] - position[i, k]
-                r2 += dx * dx
+            r2 = squared_distance(position, i, j)
             if r2 < re * re and pressure[j] < p_hat:
                 p_hat = pressure[j]
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
             if kind[j] == DUMMY:
                 continue
-            r2 = 0.0
-            for k in range(d):
-                dx = position[j, k] - position[i, k]
-                r2 += dx * dx
+            r2 = squared_distance(position, i, j)
             w = mps_weight(np.sqrt(r2), re)
             if w == 0.0:
                 continue
@@ -277,10 +257,7 @@ def sph_gradient(position, field, kind, density, indptr, indices, h, alpha, mass
             j = indices[p]
             if kind[j] == DUMMY:
                 continue
-            r2 = 0.0
-            for k in range(d):
-                dx = position[i, k] - position[j, k]
-                r2 += dx * dx
+            r2 = squared_distance(position, i, j)
             r = np.sqrt(r2)
             if r >= 2.0 * h or r == 0.0:
                 continue
@@ -318,10 +295,7 @@ def collision(position, velocity, kind, indptr, indices, distance, restitution, 
             j = indices[p]
             if kind[j] == DUMMY:
                 continue
-            r2 = 0.0
-            for k in range(d):
-                dx = position[j, k] - position[i, k]
-                r2 += dx * dx
+            r2 = squared_distance(position, i, j)
             if r2 >= d2max or r2 == 0.0:
                 continue
             r = np.sqrt(r2)

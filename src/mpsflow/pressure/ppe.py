@@ -31,6 +31,7 @@ from numba import njit, prange
 from scipy.sparse.csgraph import connected_components
 
 from ..kernels import mps_weight
+from ..neighbors import squared_distance
 from ..operators import sph_laplacian_weight
 from ..particles import DUMMY
 
@@ -53,7 +54,6 @@ def _fill_rows(position, kind, unknown, dirichlet, rows, indptr, indices, laplac
                eta, volume, re, c_mps, diag_extra, slot_ptr, cols, vals, counts, dirichlet_sum):
     """Write each row into its slots slot_ptr[r]:slot_ptr[r+1] (room for every pair + diagonal)."""
     nrow = rows.shape[0]
-    d = position.shape[1]
     for r in prange(nrow):
         i = rows[r]
         pos = slot_ptr[r]
@@ -64,10 +64,7 @@ def _fill_rows(position, kind, unknown, dirichlet, rows, indptr, indices, laplac
             j = indices[p]
             if kind[j] == DUMMY:
                 continue
-            r2 = 0.0
-            for k in range(d):
-                dx = position[j, k] - position[i, k]
-                r2 += dx * dx
+            r2 = squared_distance(position, i, j)
             a = _pair_coefficient(np.sqrt(r2), laplacian, h, alpha, eta, volume, re, c_mps)
             if not a > 0.0:  # NaN included
                 continue
