@@ -36,7 +36,8 @@ def test_run_builtin_case_writes_vtu_series(tmp_path: Path, case: str, spacing: 
         for field in ("pressure", "velocity", "kind", "pnd", "divergence", "surface"):
             assert field in mesh.point_data
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["steps"] > 0 and summary["simulated_time"] == pytest.approx(0.004)
+    assert summary["steps"] > 0
+    assert 0.004 - 1e-12 <= summary["simulated_time"] < 0.004 + summary["dt_max"] + 1e-12
     probes = read_csv(out / "probes.csv")
     assert len(probes["time"]) > 0
     # the resolved configuration reruns

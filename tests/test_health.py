@@ -112,7 +112,8 @@ def test_too_fast_particle_stops_and_the_run_resumes_with_a_higher_limit(tmp_pat
     resumed = Simulation.resume(out, ["health.max_speed=10.0"])
     assert resumed.step_count == step - 1
     result = resumed.run()
-    assert result.status == "completed" and resumed.time == pytest.approx(0.03)
+    assert result.status == "completed"
+    assert 0.03 - 1e-12 <= resumed.time < 0.03 + resumed.time_step()
     steps = read_csv(out / "steps.csv")
     assert steps["step"].tolist() == list(range(1, resumed.step_count + 1))
 

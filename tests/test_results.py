@@ -13,6 +13,7 @@ from PIL import Image
 import mpsflow.cases as cases
 from mpsflow import plotting
 from mpsflow.cli import main
+from mpsflow.io import read_csv
 
 
 @pytest.fixture(scope="module")
@@ -103,3 +104,14 @@ def test_verbose_prints_the_log_lines(tmp_path: Path) -> None:
         capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "frame 2: step 20" in proc.stderr and "numba" in proc.stderr
+
+
+def test_last_step_is_not_shortened_to_land_on_the_end_time(tmp_path: Path) -> None:
+    # a projection step's pressure scales with 1/dt: a short last step would distort the
+    # final frame, so the run ends with the first full step that reaches end_time
+    end = 0.01 + 1e-5  # not a multiple of dt = dt_max = 3e-4 s at l0 = 30 mm
+    cases.hydrostatic(spacing=0.03, end_time=end).run(out_dir=tmp_path / "h")
+    steps = read_csv(tmp_path / "h" / "steps.csv")
+    assert steps["dt"][-1] == steps["dt"][-2]
+    assert end - 1e-12 <= steps["time"][-1] < end + steps["dt"][-1]
+    assert steps["time"][-2] < end

@@ -161,7 +161,8 @@ class Numerics(_Model):
 class Time(_Model):
     """Time stepping."""
 
-    end_time: float = Field(1.0, gt=0, description="simulated end time (s)")
+    end_time: float = Field(1.0, gt=0, description="simulated end time (s); the run ends with "
+                            "the first step that reaches it (steps are not shortened)")
     courant: float = Field(0.2, gt=0, le=1, description="Courant number C: dt <= C l0 / u_max")
     dt_max: float | None = Field(
         None, gt=0, description="largest dt (s); default 0.01 s/m x l0")

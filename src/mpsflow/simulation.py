@@ -401,6 +401,9 @@ class Simulation:
             callbacks: list[Any] | None = None, overwrite: bool = False) -> RunResult:
         """Advance to ``end_time`` (default: the configured one) and return the result.
 
+        Steps keep their size: the run ends with the first step that reaches ``end_time``
+        (so the final time exceeds it by less than one step).
+
         With ``out_dir``, results (configuration, VTU frames + PVD, probe CSV, steps
         CSV, run log, checkpoint, summary JSON) are written there. A simulation made
         by :meth:`resume` continues writing into its folder when ``out_dir`` is not
@@ -437,9 +440,11 @@ class Simulation:
                 if self._stop_reason is not None:
                     status = "interrupted"
                     break
+                # the last step is not shortened to land on ``end``: the pressure of a
+                # projection step scales with 1/dt (its source is rho/dt div u*), so a
+                # short last step would leave an unrepresentative final pressure field
                 dt_auto = self.time_step()
-                info = self._step(min(dt_auto, end - self.time),
-                                  dt_auto if self.config.time.dt_fixed is None else None)
+                info = self._step(dt_auto, dt_auto if self.config.time.dt_fixed is None else None)
                 if self.time >= self.next_probe - eps:
                     self.probes.record(self.time, self.step_count, self.state)
                     self.next_probe = _next_multiple(self.time, probe_dt)
