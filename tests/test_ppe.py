@@ -30,6 +30,7 @@ from mpsflow.pressure import (
     solve_ppe,
     source_names,
 )
+from mpsflow.pressure.amg import BLOCK, apply_v_cycle, build_hierarchy
 from mpsflow.pressure.sources import register_source
 
 H = 1.3 * L0
@@ -292,6 +293,37 @@ def test_amg_needs_fewer_iterations_than_jacobi(lattice_ppe):
     jac = solve_ppe(system.matrix, b, method="cg", preconditioner="jacobi", rtol=1e-10)
     amg = solve_ppe(system.matrix, b, method="cg", preconditioner="amg", rtol=1e-10)
     assert amg.iterations < 0.5 * jac.iterations
+
+
+@pytest.mark.parametrize("grid", [10, 50])  # one smoother block / many blocks
+def test_compiled_v_cycle_is_spd_and_contracts(grid):
+    # CG needs a symmetric positive definite preconditioner: the hybrid Gauss-Seidel
+    # V-cycle of amg.py must be one (its full matrix is formed column by column), and
+    # one V-cycle must remove most of the error of A x = b (measured: 1.6-1.7 %). With a
+    # single block the sweep is plain symmetric Gauss-Seidel: pyamg's own V-cycle.
+    import pyamg
+
+    a = pyamg.gallery.poisson((grid, grid), format="csr")
+    n = a.shape[0]
+    assert (n <= BLOCK) == (grid == 10)
+    h = build_hierarchy(a, max_coarse=20)
+    assert h.levels >= 3
+    rng = np.random.default_rng(grid)
+    if n <= BLOCK:
+        m = np.column_stack([apply_v_cycle(h, e) for e in np.eye(n)])
+        np.testing.assert_allclose(m, m.T, atol=1e-12 * np.abs(m).max())
+        assert np.linalg.eigvalsh(0.5 * (m + m.T)).min() > 0.0
+        reference = pyamg.ruge_stuben_solver(a, max_coarse=20).aspreconditioner(cycle="V")
+        b = rng.standard_normal(n)
+        np.testing.assert_allclose(apply_v_cycle(h, b), reference.matvec(b), rtol=1e-10)
+    else:
+        v, w = rng.standard_normal((2, n))
+        mv, mw = apply_v_cycle(h, v), apply_v_cycle(h, w)
+        assert abs(v @ mw - w @ mv) < 1e-10 * abs(v @ mw)
+        assert v @ mv > 0.0 and w @ mw > 0.0
+    x = rng.standard_normal(n)
+    err = x - apply_v_cycle(h, a @ x)
+    assert np.sqrt(err @ (a @ err)) < 0.05 * np.sqrt(x @ (a @ x))  # energy norm
 
 
 def test_solver_zero_rhs_and_bad_names(lattice_ppe):

@@ -4,7 +4,9 @@ The PPE matrix is an SPD M-matrix, so conjugate gradients is the default;
 BiCGSTAB and a sparse direct solve are offered for comparison. Preconditioners:
 none, Jacobi (diagonal), and classical (Ruge-Stueben) algebraic multigrid from
 pyamg, the multigrid made for M-matrices, whose iteration count stays nearly
-flat as the particle number grows.
+flat as the particle number grows. pyamg builds the hierarchy; the V-cycle and,
+for CG, the whole Krylov loop run compiled and thread-parallel
+(:mod:`mpsflow.pressure.amg`).
 
 An AMG hierarchy costs several solves to build, and the PPE matrix changes
 little from one step to the next. :class:`PPESolver` therefore keeps the
@@ -21,10 +23,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pyamg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from threadpoolctl import threadpool_limits
+
+from .amg import Hierarchy, amg_cg, apply_v_cycle, build_hierarchy
 
 SOLVERS: tuple[str, ...] = ("cg", "bicgstab", "direct")
 _blas_limited = False
@@ -55,19 +58,21 @@ class SolveResult:
     converged: bool
 
 
-def amg_hierarchy(matrix: sp.csr_matrix) -> spla.LinearOperator:
-    """One V-cycle of a Ruge-Stueben AMG hierarchy of ``matrix``, as an operator."""
-    return pyamg.ruge_stuben_solver(matrix, max_coarse=200).aspreconditioner(cycle="V")
+def amg_operator(hierarchy: Hierarchy) -> spla.LinearOperator:
+    """One V-cycle of ``hierarchy`` as an operator (the preconditioner of BiCGSTAB)."""
+    n = int(hierarchy.sizes[0])
+    return spla.LinearOperator((n, n), matvec=lambda v: apply_v_cycle(hierarchy, v),
+                               dtype=float)
 
 
-def _preconditioner(matrix: sp.csr_matrix, name: str) -> spla.LinearOperator | None:
+def _preconditioner(matrix: sp.csr_matrix, name: str) -> spla.LinearOperator | Hierarchy | None:
     if name == "none":
         return None
     if name == "jacobi":
         inv_diag = 1.0 / matrix.diagonal()
         return spla.LinearOperator(matrix.shape, matvec=lambda v: inv_diag * v, dtype=float)
     if name == "amg":
-        return amg_hierarchy(matrix)
+        return build_hierarchy(matrix)
     raise ValueError(f"unknown preconditioner {name!r}; allowed: {', '.join(PRECONDITIONERS)}")
 
 
@@ -77,14 +82,15 @@ def solve_ppe(
     x0: np.ndarray | None = None,
     *,
     method: str = "cg",
-    preconditioner: str | spla.LinearOperator = "jacobi",
+    preconditioner: str | spla.LinearOperator | Hierarchy = "jacobi",
     rtol: float = 1e-8,
     max_iterations: int = 2000,
 ) -> SolveResult:
     """Solve ``matrix @ x = rhs`` to relative residual ``rtol``, warm-started from ``x0``.
 
-    ``preconditioner`` is a name of PRECONDITIONERS or a ready operator
-    approximating the inverse of ``matrix``.
+    ``preconditioner`` is a name of PRECONDITIONERS, a ready operator
+    approximating the inverse of ``matrix`` or an AMG :class:`Hierarchy` (of this
+    matrix or an earlier one of the same size).
     """
     if method not in SOLVERS:
         raise ValueError(f"unknown solver {method!r}; allowed: {', '.join(SOLVERS)}")
@@ -97,20 +103,25 @@ def solve_ppe(
         x = spla.spsolve(matrix.tocsc(), rhs)
         residual = float(np.linalg.norm(rhs - matrix @ x)) / norm_b
         return SolveResult(x, 1, residual, bool(np.isfinite(residual)))
-    iterations = 0
+    m = (_preconditioner(matrix, preconditioner) if isinstance(preconditioner, str)
+         else preconditioner)
+    if isinstance(m, Hierarchy) and method == "cg":
+        x, iterations, converged = amg_cg(matrix, rhs, x0, m, rtol, max_iterations)
+    else:
+        iterations = 0
 
-    def count(_: np.ndarray) -> None:
-        nonlocal iterations
-        iterations += 1
+        def count(_: np.ndarray) -> None:
+            nonlocal iterations
+            iterations += 1
 
-    krylov = spla.cg if method == "cg" else spla.bicgstab
-    m = (preconditioner if isinstance(preconditioner, spla.LinearOperator)
-         else _preconditioner(matrix, preconditioner))
-    x, info = krylov(
-        matrix, rhs, x0=x0, rtol=rtol, atol=0.0, maxiter=max_iterations, M=m, callback=count
-    )
+        krylov = spla.cg if method == "cg" else spla.bicgstab
+        if isinstance(m, Hierarchy):
+            m = amg_operator(m)
+        x, info = krylov(matrix, rhs, x0=x0, rtol=rtol, atol=0.0, maxiter=max_iterations,
+                         M=m, callback=count)
+        converged = info == 0
     residual = float(np.linalg.norm(rhs - matrix @ x)) / norm_b
-    return SolveResult(x, iterations, residual, info == 0)
+    return SolveResult(x, iterations, residual, bool(converged and np.isfinite(residual)))
 
 
 class PPESolver:
@@ -134,7 +145,7 @@ class PPESolver:
         #: Hierarchies built so far (a diagnostic).
         self.builds = 0
         self._matrix: sp.csr_matrix | None = None  # what the hierarchy was built from
-        self._hierarchy: spla.LinearOperator | None = None
+        self._hierarchy: Hierarchy | None = None
         self._age = 0
         self._baseline = 0  # iterations of the first solve with the current hierarchy
 
@@ -148,7 +159,7 @@ class PPESolver:
 
     def _build(self, matrix: sp.csr_matrix) -> None:
         self._matrix = matrix
-        self._hierarchy = amg_hierarchy(matrix)
+        self._hierarchy = build_hierarchy(matrix)
         self._age = 0
         self._baseline = 0
         self.builds += 1
