@@ -15,6 +15,8 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 from conftest import L0, RHO0, disordered_points
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mpsflow import operators as op
 from mpsflow.kernels import quadratic_alpha
@@ -243,6 +245,26 @@ def test_isolated_cluster_diagonal_doubled():
                                atol=1e-12 * np.abs(expected).max())
     # without the floating cluster nothing is isolated
     assert assemble(grounded, kind[:4], surface[:4]).isolated == 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(2, 60), st.floats(0.0, 0.15), st.floats(0.0, 0.3), st.integers(0, 2**32 - 1))
+def test_floating_rows_match_connected_components(m, density, seed_fraction, seed):
+    # The safeguard's breadth-first search marks exactly the rows of graph components
+    # that hold no grounded row (scipy's connected components as the reference).
+    from scipy.sparse.csgraph import connected_components
+
+    from mpsflow.pressure.ppe import _floating_rows
+
+    rng = np.random.default_rng(seed)
+    upper = sp.triu(sp.random(m, m, density=density, random_state=rng, format="csr"), 1)
+    graph = (upper + upper.T + sp.eye(m)).tocsr()
+    graph.sort_indices()
+    grounded = rng.uniform(size=m) < seed_fraction
+    _, labels = connected_components(graph, directed=False)
+    expected = ~np.isin(labels, labels[grounded])
+    got = _floating_rows(graph.indptr, graph.indices, grounded)
+    assert np.array_equal(got, expected)
 
 
 # ------------------------------------------------------------------ solvers

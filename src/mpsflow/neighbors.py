@@ -31,6 +31,17 @@ class NonFinitePositionError(ValueError):
         self.indices = indices
 
 
+def unsigned(a: np.ndarray) -> np.ndarray:
+    """A non-negative integer array viewed (no copy) as the unsigned type of its width.
+
+    numba checks every array access through a signed index for a negative,
+    wrap-around value; through an unsigned index it does not. Pair lists are
+    handed out unsigned for that reason (measured on a sparse matrix-vector
+    product: 2x faster; the operator loops of a step: 10-15 %).
+    """
+    return a.view(np.dtype(f"u{a.dtype.itemsize}"))
+
+
 @njit(cache=True, inline="always")
 def squared_distance(position, i, j):
     """|r_j - r_i|^2 of particles i and j (rows of ``position``), in any dimension."""
@@ -173,14 +184,15 @@ def _fill_within(position, indptr, indices, r2max, sub_ptr, sub_indices):
 
 def filter_pairs(position: np.ndarray, indptr: np.ndarray, indices: np.ndarray, radius: float
                  ) -> tuple[np.ndarray, np.ndarray]:
-    """The pairs of the CSR list ``(indptr, indices)`` with r_ij < ``radius`` (rows stay sorted)."""
+    """The pairs of the CSR list ``(indptr, indices)`` with r_ij < ``radius`` (rows stay
+    sorted), with unsigned pointers and indices like :func:`find_pairs`."""
     r2max = radius * radius
     counts = _count_within(position, indptr, indices, r2max)
     sub_ptr = np.zeros(position.shape[0] + 1, dtype=np.int64)
     np.cumsum(counts, out=sub_ptr[1:])
     sub_indices = np.empty(sub_ptr[-1], dtype=indices.dtype)
     _fill_within(position, indptr, indices, r2max, sub_ptr, sub_indices)
-    return sub_ptr, sub_indices
+    return unsigned(sub_ptr), unsigned(sub_indices)
 
 
 def _cell_offsets(dim: int) -> np.ndarray:
@@ -224,17 +236,17 @@ def find_pairs(position: np.ndarray, radius: float,
                ) -> tuple[np.ndarray, np.ndarray]:
     """Return the CSR neighbour list (indptr, indices) of all pairs i != j with r_ij < radius.
 
-    Rows are sorted by neighbour index; ``indptr`` (int64) has N + 1 entries and
-    ``indices`` are int32. ``bounds`` (lower, upper) optionally limits the cell grid
-    to the region where the particles are expected (the simulation domain). Raises
-    ValueError for non-finite positions.
+    Rows are sorted by neighbour index; ``indptr`` (uint64) has N + 1 entries and
+    ``indices`` are uint32 (see :func:`unsigned`). ``bounds`` (lower, upper)
+    optionally limits the cell grid to the region where the particles are expected
+    (the simulation domain). Raises ValueError for non-finite positions.
     """
     if radius <= 0.0:
         raise ValueError(f"neighbour radius must be positive, got {radius}")
     position = np.ascontiguousarray(position, dtype=np.float64)
     n, dim = position.shape
     if n == 0:
-        return np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32)
+        return np.zeros(1, dtype=np.uint64), np.zeros(0, dtype=np.uint32)
     if not np.isfinite(position).all():
         bad = np.flatnonzero(~np.isfinite(position).all(axis=1))
         raise NonFinitePositionError(
@@ -252,7 +264,7 @@ def find_pairs(position: np.ndarray, radius: float,
     _fill_pairs(
         position, lower, cell, shape, offsets, cell_start, cell_particles, r2max, indptr, indices
     )
-    return indptr, indices
+    return unsigned(indptr), unsigned(indices)
 
 
 def morton_order(position: np.ndarray, cell: float) -> np.ndarray:

@@ -35,6 +35,8 @@ import pyamg
 import scipy.sparse as sp
 from numba import prange
 
+from ..neighbors import unsigned
+
 #: Rows per smoother block and entries per partial sum (fixed, so results do not
 #: depend on the thread count).
 BLOCK = 512
@@ -75,8 +77,7 @@ class Hierarchy:
 def _stack(matrices: list[sp.csr_matrix]) -> tuple[np.ndarray, ...]:
     """Stack CSR matrices: (indptr, indices, data, first indptr slot of each).
 
-    Pointers and indices are unsigned: numba checks every signed array index for
-    a negative (wrap-around) value, which doubles the cost of a sparse loop.
+    Pointers and indices are unsigned (see :func:`mpsflow.neighbors.unsigned`).
     """
     ptrs, idxs, vals, starts = [], [], [], []
     base, slot = 0, 0
@@ -261,12 +262,6 @@ def _pcg(ptr, idx, val, rhs, x, rtol, max_iterations,  # noqa: ANN001, ANN202
         _xpay(z, rz_new / rz, d)
         rz = rz_new
     return max_iterations, False
-
-
-def unsigned(a: np.ndarray) -> np.ndarray:
-    """A non-negative integer array viewed as the unsigned type of the same width
-    (no copy), so that numba skips its wrap-around check when indexing with it."""
-    return a.view(np.dtype(f"u{a.dtype.itemsize}"))
 
 
 def amg_cg(matrix: sp.csr_matrix, rhs: np.ndarray, x0: np.ndarray | None,

@@ -28,10 +28,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from numba import njit, prange
-from scipy.sparse.csgraph import connected_components
 
 from ..kernels import mps_weight
-from ..neighbors import squared_distance
+from ..neighbors import squared_distance, unsigned
 from ..operators import sph_laplacian_weight
 from ..particles import DUMMY
 
@@ -105,6 +104,30 @@ def _compact(slot_ptr, row_ptr, cols, vals):
             src += 1
 
 
+@njit(cache=True)
+def _floating_rows(row_ptr, cols, grounded):
+    """Rows not connected through the matrix graph to any ``grounded`` row.
+
+    A breadth-first search from every grounded row at once: O(nnz), serial
+    (the visiting order does not change the answer).
+    """
+    m = grounded.shape[0]
+    reached = grounded.copy()
+    queue = np.flatnonzero(grounded)
+    queue = np.concatenate((queue, np.empty(m - queue.shape[0], dtype=queue.dtype)))
+    head, tail = 0, int(np.count_nonzero(grounded))
+    while head < tail:
+        r = queue[head]
+        head += 1
+        for q in range(row_ptr[r], row_ptr[r + 1]):
+            c = cols[q]
+            if not reached[c]:
+                reached[c] = True
+                queue[tail] = c
+                tail += 1
+    return ~reached
+
+
 @dataclass
 class PPESystem:
     """An assembled PPE: matrix over the unknowns and the particle index of each unknown."""
@@ -170,10 +193,8 @@ def assemble_ppe(
     matrix.has_sorted_indices = True
     isolated = 0
     if m:
-        ncomp, labels = connected_components(matrix, directed=False)
-        grounded = np.zeros(ncomp, dtype=bool)
-        grounded[labels[(dirichlet_sum > 0.0) | dirichlet[rows]]] = True
-        floating = ~grounded[labels]
+        grounded = (dirichlet_sum > 0.0) | dirichlet[rows]
+        floating = _floating_rows(unsigned(row_ptr), unsigned(cols), grounded)
         isolated = int(floating.sum())
         if isolated:
             diag_index = np.flatnonzero(np.repeat(np.arange(m), counts) == cols)

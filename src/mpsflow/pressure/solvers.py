@@ -131,7 +131,7 @@ class PPESolver:
     """
 
     def __init__(self, method: str = "cg", preconditioner: str = "jacobi", rtol: float = 1e-8,
-                 max_iterations: int = 2000, reuse_steps: int = 20,
+                 max_iterations: int = 2000, reuse_steps: int = 100,
                  rebuild_growth: float = 2.0) -> None:
         if preconditioner not in PRECONDITIONERS:
             raise ValueError(f"unknown preconditioner {preconditioner!r}; "
