@@ -321,8 +321,8 @@ def test_amg_needs_fewer_iterations_than_jacobi(lattice_ppe):
 def test_compiled_v_cycle_is_spd_and_contracts(grid):
     # CG needs a symmetric positive definite preconditioner: the hybrid Gauss-Seidel
     # V-cycle of amg.py must be one (its full matrix is formed column by column), and
-    # one V-cycle must remove most of the error of A x = b (measured: 1.6-1.7 %). With a
-    # single block the sweep is plain symmetric Gauss-Seidel: pyamg's own V-cycle.
+    # one V-cycle must remove most of the error of A x = b (measured: 8-9 % is left). With a
+    # single block the sweeps are plain Gauss-Seidel: pyamg's V-cycle with the same smoothers.
     import pyamg
 
     a = pyamg.gallery.poisson((grid, grid), format="csr")
@@ -335,7 +335,9 @@ def test_compiled_v_cycle_is_spd_and_contracts(grid):
         m = np.column_stack([apply_v_cycle(h, e) for e in np.eye(n)])
         np.testing.assert_allclose(m, m.T, atol=1e-12 * np.abs(m).max())
         assert np.linalg.eigvalsh(0.5 * (m + m.T)).min() > 0.0
-        reference = pyamg.ruge_stuben_solver(a, max_coarse=20).aspreconditioner(cycle="V")
+        reference = pyamg.ruge_stuben_solver(
+            a, max_coarse=20, presmoother=("gauss_seidel", {"sweep": "forward"}),
+            postsmoother=("gauss_seidel", {"sweep": "backward"})).aspreconditioner(cycle="V")
         b = rng.standard_normal(n)
         np.testing.assert_allclose(apply_v_cycle(h, b), reference.matvec(b), rtol=1e-10)
     else:
@@ -345,7 +347,7 @@ def test_compiled_v_cycle_is_spd_and_contracts(grid):
         assert v @ mv > 0.0 and w @ mw > 0.0
     x = rng.standard_normal(n)
     err = x - apply_v_cycle(h, a @ x)
-    assert np.sqrt(err @ (a @ err)) < 0.05 * np.sqrt(x @ (a @ x))  # energy norm
+    assert np.sqrt(err @ (a @ err)) < 0.15 * np.sqrt(x @ (a @ x))  # energy norm
 
 
 def test_solver_zero_rhs_and_bad_names(lattice_ppe):
