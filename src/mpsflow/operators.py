@@ -187,17 +187,22 @@ def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
     m = field.shape[1]
     out = np.zeros((n, m))
     c = 2.0 * d / (lam * n0)
+    re2 = re * re
     for i in prange(n):
         if kind[i] != FLUID:
             continue
+        wsum = 0.0
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
             r2 = squared_distance(position, i, j)
-            w = mps_weight(np.sqrt(r2), re)
-            if w == 0.0:
+            if r2 >= re2 or r2 == 0.0:  # w = 0 (the square root is skipped)
                 continue
+            w = re / np.sqrt(r2) - 1.0
+            wsum += w
             for q in range(m):
-                out[i, q] += c * (field[j, q] - field[i, q]) * w
+                out[i, q] += w * field[j, q]  # sum_j w_ij phi_j first
+        for q in range(m):
+            out[i, q] = c * (out[i, q] - wsum * field[i, q])
     return out
 
 
