@@ -226,6 +226,16 @@ def test_neighborlist_rebuilds_exactly_past_half_skin(fraction, rebuilt):
         assert np.array_equal(nl.reference, pos)
 
 
+def test_neighborlist_invalid_for_non_finite_positions():
+    # A NaN position anywhere (here in the middle, where a parallel maximum could
+    # drop it) makes the list invalid, so the rebuild reports the bad particle.
+    pos = _points(1)
+    nl = NeighborList.build(pos, 0.026, 0.004)
+    bad = pos.copy()
+    bad[len(pos) // 2, 0] = np.nan
+    assert nl.is_valid_for(pos) and not nl.is_valid_for(bad)
+
+
 def test_neighborlist_displacement_measured_from_reference():
     # Two moves of 0.3 skin each: the second update must see 0.6 skin > skin/2.
     radius, skin = 0.026, 0.004

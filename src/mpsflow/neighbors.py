@@ -52,6 +52,16 @@ def squared_distance(position, i, j):
     return r2
 
 
+@njit(cache=True, inline="always")
+def squared_distance_between(a, b, i):
+    """|a_i - b_i|^2 of row i of two position arrays."""
+    r2 = 0.0
+    for k in range(a.shape[1]):
+        dx = a[i, k] - b[i, k]
+        r2 += dx * dx
+    return r2
+
+
 @njit(cache=True)
 def _bin_particles(position, lower, cell_size, shape):
     """Counting sort of particles into cells; returns (cell_of, cell_start, cell_particles)."""
@@ -285,6 +295,22 @@ def morton_order(position: np.ndarray, cell: float) -> np.ndarray:
     return np.argsort(code, kind="stable")
 
 
+@njit(cache=True, parallel=True)
+def _max_displacement2(position, reference):
+    """max_i |position_i - reference_i|^2 (0 for no particles; NaN if any is NaN)."""
+    n = position.shape[0]
+    d2 = np.zeros(n)
+    for i in prange(n):
+        d2[i] = squared_distance_between(position, reference, i)
+    best = 0.0
+    for i in range(n):
+        if d2[i] != d2[i]:
+            return d2[i]  # NaN: the list is invalid for these positions
+        if d2[i] > best:
+            best = d2[i]
+    return best
+
+
 @dataclass
 class NeighborList:
     """A Verlet neighbour list: all pairs closer than ``radius + skin`` at ``reference``.
@@ -342,8 +368,7 @@ class NeighborList:
             return False
         if self.skin == 0.0:
             return bool(np.array_equal(position, self.reference))
-        disp2 = np.einsum("ij,ij->i", position - self.reference, position - self.reference)
-        return bool(disp2.max(initial=0.0) <= 0.25 * self.skin * self.skin)
+        return bool(_max_displacement2(position, self.reference) <= 0.25 * self.skin * self.skin)
 
     def update(self, position: np.ndarray) -> bool:
         """Rebuild the list if ``position`` is outside its validity; return True if rebuilt."""
