@@ -332,22 +332,42 @@ def test_compiled_v_cycle_is_spd_and_contracts(grid):
     assert h.levels >= 3
     rng = np.random.default_rng(grid)
     if n <= BLOCK:
-        m = np.column_stack([apply_v_cycle(h, e) for e in np.eye(n)])
+        m = np.column_stack([apply_v_cycle(h, a, e) for e in np.eye(n)])
         np.testing.assert_allclose(m, m.T, atol=1e-12 * np.abs(m).max())
         assert np.linalg.eigvalsh(0.5 * (m + m.T)).min() > 0.0
         reference = pyamg.ruge_stuben_solver(
             a, max_coarse=20, presmoother=("gauss_seidel", {"sweep": "forward"}),
             postsmoother=("gauss_seidel", {"sweep": "backward"})).aspreconditioner(cycle="V")
         b = rng.standard_normal(n)
-        np.testing.assert_allclose(apply_v_cycle(h, b), reference.matvec(b), rtol=1e-10)
+        np.testing.assert_allclose(apply_v_cycle(h, a, b), reference.matvec(b), rtol=1e-10)
     else:
         v, w = rng.standard_normal((2, n))
-        mv, mw = apply_v_cycle(h, v), apply_v_cycle(h, w)
+        mv, mw = apply_v_cycle(h, a, v), apply_v_cycle(h, a, w)
         assert abs(v @ mw - w @ mv) < 1e-10 * abs(v @ mw)
         assert v @ mv > 0.0 and w @ mw > 0.0
     x = rng.standard_normal(n)
-    err = x - apply_v_cycle(h, a @ x)
+    err = x - apply_v_cycle(h, a, a @ x)
     assert np.sqrt(err @ (a @ err)) < 0.15 * np.sqrt(x @ (a @ x))  # energy norm
+
+
+def test_v_cycle_of_an_earlier_hierarchy_is_still_spd(lattice_ppe):
+    # A reused hierarchy smooths the current matrix on the finest level and keeps its
+    # old coarse levels; the cycle must stay symmetric positive definite (amg.py), and
+    # CG with it must still converge. Here the "current" matrix is a 10 % diagonal
+    # rescaling of the one the hierarchy was built from.
+    system, x_exact = lattice_ppe
+    old = system.matrix
+    n = old.shape[0]
+    rng = np.random.default_rng(4)
+    scale = sp.diags(1.0 + 0.1 * rng.uniform(size=n))
+    new = (scale @ old @ scale).tocsr()
+    h = build_hierarchy(old, max_coarse=50)
+    assert h.levels >= 2
+    m = np.column_stack([apply_v_cycle(h, new, e) for e in np.eye(n)])
+    np.testing.assert_allclose(m, m.T, atol=1e-10 * np.abs(m).max())
+    assert np.linalg.eigvalsh(0.5 * (m + m.T)).min() > 0.0
+    result = solve_ppe(new, new @ x_exact, preconditioner=h, rtol=1e-10)
+    assert result.converged and result.residual < 1e-10
 
 
 def test_solver_zero_rhs_and_bad_names(lattice_ppe):

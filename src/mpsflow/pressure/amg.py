@@ -2,9 +2,9 @@
 
 pyamg builds the Ruge-Stueben hierarchy (the levels' matrices A_l, interpolation
 P_l and restriction R_l = P_l^T, a dense pseudo-inverse of the coarsest matrix);
-this module runs the whole preconditioned CG loop, V-cycles included, in one numba
-function, so no Python runs between iterations and every matrix pass is spread
-over the threads.
+this module runs the preconditioned CG loop and its V-cycles with every matrix
+pass and vector update in compiled, thread-parallel kernels (the loops over
+levels and iterations stay in Python: a few dozen kernel calls per V-cycle).
 
 Results must not depend on the number of threads (issue 5), so nothing here
 depends on how rows are shared out:
@@ -49,9 +49,12 @@ class Hierarchy:
     """An AMG hierarchy flattened into arrays, level after level.
 
     Level l has ``sizes[l]`` rows starting at ``row_offset[l]`` of the stacked
-    vectors; its matrix rows start at ``a_row[l]`` of ``a_ptr`` (a stacked CSR
-    array with one extra entry per level), likewise P (rows of level l, columns
-    of level l+1) and R (rows of level l+1, columns of level l).
+    vectors. The matrices of the coarse levels l >= 1 are stacked CSR arrays
+    (``a_ptr`` has one extra entry per level; level l's rows start at
+    ``a_row[l - 1]``), likewise P_l (rows of level l, columns of level l+1) and
+    R_l (rows of level l+1, columns of level l), l = 0 .. levels-2. The finest
+    level's matrix is not stored: a V-cycle smooths with the matrix being
+    solved (see :func:`amg_cg`).
     """
 
     sizes: np.ndarray
@@ -79,32 +82,35 @@ class Hierarchy:
 def _stack(matrices: list[sp.csr_matrix]) -> tuple[np.ndarray, ...]:
     """Stack CSR matrices: (indptr, indices, data, first indptr slot of each).
 
-    Pointers and indices are unsigned (see :func:`mpsflow.neighbors.unsigned`).
+    Pointers and indices are unsigned (see :func:`mpsflow.neighbors.unsigned`);
+    the outputs are allocated once and filled (no temporary copies).
     """
-    ptrs, idxs, vals, starts = [], [], [], []
-    base, slot = 0, 0
-    for m in matrices:
-        m = sp.csr_matrix(m)
+    csr = [sp.csr_matrix(m) for m in matrices]
+    for m in csr:
         m.sort_indices()
-        starts.append(slot)
-        ptrs.append(m.indptr.astype(np.uint64) + np.uint64(base))
-        idxs.append(m.indices.astype(np.uint32))
-        vals.append(m.data.astype(np.float64))
+    nnz = sum(m.nnz for m in csr)
+    ptr = np.zeros(sum(m.shape[0] + 1 for m in csr) or 1, dtype=np.uint64)
+    idx = np.empty(nnz, dtype=np.uint32)
+    val = np.empty(nnz)
+    starts = np.zeros(max(len(csr), 1), dtype=np.int64)
+    base, slot = 0, 0
+    for k, m in enumerate(csr):
+        starts[k] = slot
+        ptr[slot:slot + m.shape[0] + 1] = m.indptr
+        ptr[slot:slot + m.shape[0] + 1] += np.uint64(base)
+        idx[base:base + m.nnz] = m.indices
+        val[base:base + m.nnz] = m.data
         base += m.nnz
         slot += m.shape[0] + 1
-    if not matrices:
-        return (np.zeros(1, np.uint64), np.zeros(0, np.uint32), np.zeros(0), np.zeros(1, np.int64))
-    return (np.concatenate(ptrs), np.concatenate(idxs), np.concatenate(vals),
-            np.asarray(starts, dtype=np.int64))
+    return ptr, idx, val, starts
 
 
 def build_hierarchy(matrix: sp.csr_matrix, max_coarse: int = 200) -> Hierarchy:
     """Ruge-Stueben hierarchy of ``matrix`` (pyamg's classical AMG), flattened."""
-    ml = pyamg.ruge_stuben_solver(sp.csr_matrix(matrix), max_coarse=max_coarse)
-    levels = ml.levels
+    levels = pyamg.ruge_stuben_solver(sp.csr_matrix(matrix), max_coarse=max_coarse).levels
     sizes = np.asarray([lv.A.shape[0] for lv in levels], dtype=np.int64)
     row_offset = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.int64)
-    a_ptr, a_idx, a_val, a_row = _stack([lv.A for lv in levels])
+    a_ptr, a_idx, a_val, a_row = _stack([lv.A for lv in levels[1:]])
     p_ptr, p_idx, p_val, p_row = _stack([lv.P for lv in levels[:-1]])
     r_ptr, r_idx, r_val, r_row = _stack([lv.R for lv in levels[:-1]])
     coarse_inverse = np.linalg.pinv(levels[-1].A.toarray())
@@ -129,29 +135,25 @@ def _dot(a: np.ndarray, b: np.ndarray) -> float:
     return total
 
 
-@numba.njit(parallel=True, cache=True)
-def _residual(ptr, idx, val, row0, x, b, out):  # noqa: ANN001, ANN202
-    """out = b - A x for the CSR matrix whose row pointers start at ptr[row0]."""
-    n = b.shape[0]
-    for i in prange(n):
-        s = b[i]
-        for k in range(ptr[row0 + i], ptr[row0 + i + 1]):
-            s -= val[k] * x[idx[k]]
-        out[i] = s
+#: Modes of :func:`_spmv`.
+_SET, _ADD, _RESIDUAL = 0, 1, 2
 
 
 @numba.njit(parallel=True, cache=True)
-def _matvec(ptr, idx, val, row0, x, out, accumulate):  # noqa: ANN001, ANN202
-    """out = M x (or out += M x) for the stacked CSR matrix M starting at ptr[row0]."""
+def _spmv(ptr, idx, val, row0, x, b, out, mode):  # noqa: ANN001, ANN202
+    """out = M x, out += M x or out = b - M x (``mode``) for the stacked CSR matrix M
+    whose row pointers start at ptr[row0]."""
     n = out.shape[0]
     for i in prange(n):
         s = 0.0
         for k in range(ptr[row0 + i], ptr[row0 + i + 1]):
             s += val[k] * x[idx[k]]
-        if accumulate:
+        if mode == _SET:
+            out[i] = s
+        elif mode == _ADD:
             out[i] += s
         else:
-            out[i] = s
+            out[i] = b[i] - s
 
 
 @numba.njit(parallel=True, cache=True)
@@ -181,41 +183,82 @@ def _hybrid_sweep(ptr, idx, val, row0, b, x, x_old, forward):  # noqa: ANN001, A
                 x[i] = s / diag
 
 
-@numba.njit(cache=True)
-def _v_cycle(sizes, row_offset, a_ptr, a_idx, a_val, a_row, p_ptr, p_idx, p_val, p_row,  # noqa: ANN001, ANN202
-             r_ptr, r_idx, r_val, r_row, coarse_inverse, rhs, out, xs, bs, rs, scratch):
-    """out = V-cycle applied to rhs (zero initial guess on every level)."""
-    levels = sizes.shape[0]
+class _Workspace:
+    """Vectors of every level (stacked) reused by the V-cycles of one solve."""
+
+    def __init__(self, hierarchy: Hierarchy) -> None:
+        total = int(hierarchy.sizes.sum())
+        self.xs, self.bs, self.rs = np.zeros(total), np.zeros(total), np.zeros(total)
+        self.scratch = np.zeros(int(hierarchy.sizes[0]))
+
+
+def _fine(matrix: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CSR arrays of ``matrix`` in the kernels' types (unsigned pointers and indices)."""
+    return matrix.indptr.astype(np.uint64), unsigned(matrix.indices), matrix.data
+
+
+def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, np.ndarray, np.ndarray], rhs: np.ndarray,
+             out: np.ndarray, work: _Workspace) -> None:
+    """out = one V-cycle applied to rhs (zero initial guess on every level).
+
+    The finest level smooths with ``fine`` (the CSR arrays of the matrix being
+    solved), the coarse levels with the hierarchy's own matrices. Whatever the
+    coarse matrices, the cycle stays symmetric positive definite: it is the
+    smoother's part M^-T (M + M^T - A) M^-1 (positive definite for a convergent
+    smoother) plus a coarse correction that is positive semi-definite whenever
+    the coarse cycle is SPD.
+
+    A Python loop over the levels (a handful) calling compiled kernels: compiling
+    the loop itself with numba would recompile every kernel at each call site
+    (measured: 13 s more on a cold start) for a saving of a few microseconds.
+    """
+    xs, bs, rs, scratch = work.xs, work.bs, work.rs, work.scratch
+    sizes, offset = h.sizes, h.row_offset
+    levels = h.levels
     bs[: sizes[0]] = rhs
+
+    def matrix(lev: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        if lev == 0:
+            return (*fine, 0)
+        return h.a_ptr, h.a_idx, h.a_val, int(h.a_row[lev - 1])
+
     for lev in range(levels - 1):
-        o, n = row_offset[lev], sizes[lev]
+        o, n = offset[lev], sizes[lev]
         b, x, r = bs[o:o + n], xs[o:o + n], rs[o:o + n]
         x[:] = 0.0
-        _hybrid_sweep(a_ptr, a_idx, a_val, a_row[lev], b, x, scratch[:n], True)
-        _residual(a_ptr, a_idx, a_val, a_row[lev], x, b, r)
-        oc, nc = row_offset[lev + 1], sizes[lev + 1]
-        _matvec(r_ptr, r_idx, r_val, r_row[lev], r, bs[oc:oc + nc], False)
-    oc, nc = row_offset[levels - 1], sizes[levels - 1]
-    xc, bc = xs[oc:oc + nc], bs[oc:oc + nc]
-    for i in range(nc):
-        s = 0.0
-        for j in range(nc):
-            s += coarse_inverse[i, j] * bc[j]
-        xc[i] = s
+        a = matrix(lev)
+        _hybrid_sweep(*a, b, x, scratch[:n], True)
+        _spmv(*a, x, b, r, _RESIDUAL)
+        oc, nc = offset[lev + 1], sizes[lev + 1]
+        _spmv(h.r_ptr, h.r_idx, h.r_val, int(h.r_row[lev]), r, r, bs[oc:oc + nc], _SET)
+    oc, nc = offset[levels - 1], sizes[levels - 1]
+    np.dot(h.coarse_inverse, bs[oc:oc + nc], out=xs[oc:oc + nc])
     for lev in range(levels - 2, -1, -1):
-        o, n = row_offset[lev], sizes[lev]
-        oc, nc = row_offset[lev + 1], sizes[lev + 1]
+        o, n = offset[lev], sizes[lev]
+        oc, nc = offset[lev + 1], sizes[lev + 1]
         b, x = bs[o:o + n], xs[o:o + n]
-        _matvec(p_ptr, p_idx, p_val, p_row[lev], xs[oc:oc + nc], x, True)
-        _hybrid_sweep(a_ptr, a_idx, a_val, a_row[lev], b, x, scratch[:n], False)
+        _spmv(h.p_ptr, h.p_idx, h.p_val, int(h.p_row[lev]), xs[oc:oc + nc], x, x, _ADD)
+        _hybrid_sweep(*matrix(lev), b, x, scratch[:n], False)
     out[:] = xs[: sizes[0]]
 
 
 @numba.njit(parallel=True, cache=True)
-def _axpy(alpha, x, y):  # noqa: ANN001, ANN202
-    """y += alpha x."""
-    for i in prange(y.shape[0]):
-        y[i] += alpha * x[i]
+def _cg_update(alpha, d, q, x, r):  # noqa: ANN001, ANN202
+    """x += alpha d, r -= alpha q; returns r.r (fixed-block sums, like :func:`_dot`)."""
+    n = x.shape[0]
+    nblocks = (n + BLOCK - 1) // BLOCK
+    partial = np.zeros(nblocks)
+    for blk in prange(nblocks):
+        s = 0.0
+        for i in range(blk * BLOCK, min(n, (blk + 1) * BLOCK)):
+            x[i] += alpha * d[i]
+            r[i] -= alpha * q[i]
+            s += r[i] * r[i]
+        partial[blk] = s
+    total = 0.0
+    for blk in range(nblocks):
+        total += partial[blk]
+    return total
 
 
 @numba.njit(parallel=True, cache=True)
@@ -225,69 +268,45 @@ def _xpay(x, beta, y):  # noqa: ANN001, ANN202
         y[i] = x[i] + beta * y[i]
 
 
-@numba.njit(cache=True)
-def _pcg(ptr, idx, val, rhs, x, rtol, max_iterations,  # noqa: ANN001, ANN202
-         sizes, row_offset, a_ptr, a_idx, a_val, a_row, p_ptr, p_idx, p_val, p_row,
-         r_ptr, r_idx, r_val, r_row, coarse_inverse):
-    """Preconditioned CG on A x = rhs from the initial x (updated in place).
-
-    Stops when the recursively updated residual falls to rtol ||rhs||, as scipy's
-    cg does. Returns the iteration count and whether it converged.
-    """
-    n = rhs.shape[0]
-    total = int(sizes.sum())
-    xs, bs, rs = np.zeros(total), np.zeros(total), np.zeros(total)
-    scratch = np.zeros(n)
-    r = np.empty(n)
-    z = np.empty(n)
-    q = np.empty(n)
-    _residual(ptr, idx, val, 0, x, rhs, r)
-    target = rtol * np.sqrt(_dot(rhs, rhs))
-    if np.sqrt(_dot(r, r)) <= target:
-        return 0, True
-    _v_cycle(sizes, row_offset, a_ptr, a_idx, a_val, a_row, p_ptr, p_idx, p_val, p_row,
-             r_ptr, r_idx, r_val, r_row, coarse_inverse, r, z, xs, bs, rs, scratch)
-    d = z.copy()
-    rz = _dot(r, z)
-    for it in range(1, max_iterations + 1):
-        _matvec(ptr, idx, val, 0, d, q, False)
-        alpha = rz / _dot(d, q)
-        _axpy(alpha, d, x)
-        _axpy(-alpha, q, r)
-        if np.sqrt(_dot(r, r)) <= target:
-            return it, True
-        _v_cycle(sizes, row_offset, a_ptr, a_idx, a_val, a_row, p_ptr, p_idx, p_val, p_row,
-                 r_ptr, r_idx, r_val, r_row, coarse_inverse, r, z, xs, bs, rs, scratch)
-        rz_new = _dot(r, z)
-        _xpay(z, rz_new / rz, d)
-        rz = rz_new
-    return max_iterations, False
-
-
 def amg_cg(matrix: sp.csr_matrix, rhs: np.ndarray, x0: np.ndarray | None,
            hierarchy: Hierarchy, rtol: float, max_iterations: int) -> tuple[np.ndarray, int, bool]:
     """Solve ``matrix @ x = rhs`` by CG preconditioned with a V-cycle of ``hierarchy``.
 
-    The hierarchy may come from an earlier matrix of the same size (any SPD
-    preconditioner keeps CG exact). Returns (x, iterations, converged).
+    The hierarchy may come from an earlier matrix of the same size: its V-cycle,
+    smoothing the current matrix on the finest level, is still SPD, and any SPD
+    preconditioner keeps CG exact. Stops when the recursively updated residual
+    falls to rtol ||rhs||, as scipy's cg does. Returns (x, iterations, converged).
     """
-    x = np.zeros(rhs.shape[0]) if x0 is None else np.array(x0, dtype=np.float64)
-    h = hierarchy
-    iterations, converged = _pcg(
-        unsigned(matrix.indptr), unsigned(matrix.indices), matrix.data,
-        np.ascontiguousarray(rhs, dtype=np.float64), x, float(rtol), int(max_iterations),
-        h.sizes, h.row_offset, h.a_ptr, h.a_idx, h.a_val, h.a_row, h.p_ptr, h.p_idx,
-        h.p_val, h.p_row, h.r_ptr, h.r_idx, h.r_val, h.r_row, h.coarse_inverse)
-    return x, int(iterations), bool(converged)
+    n = rhs.shape[0]
+    x = np.zeros(n) if x0 is None else np.array(x0, dtype=np.float64)
+    rhs = np.ascontiguousarray(rhs, dtype=np.float64)
+    fine = _fine(matrix)
+    ptr, idx, val = fine
+    work = _Workspace(hierarchy)
+    r, z, q = np.empty(n), np.empty(n), np.empty(n)
+    _spmv(ptr, idx, val, 0, x, rhs, r, _RESIDUAL)
+    target = rtol * np.sqrt(_dot(rhs, rhs))
+    if np.sqrt(_dot(r, r)) <= target:
+        return x, 0, True
+    _v_cycle(hierarchy, fine, r, z, work)
+    d = z.copy()
+    rz = _dot(r, z)
+    for it in range(1, max_iterations + 1):
+        _spmv(ptr, idx, val, 0, d, d, q, _SET)
+        alpha = rz / _dot(d, q)
+        if np.sqrt(_cg_update(alpha, d, q, x, r)) <= target:
+            return x, it, True
+        _v_cycle(hierarchy, fine, r, z, work)
+        rz_new = _dot(r, z)
+        _xpay(z, rz_new / rz, d)
+        rz = rz_new
+    return x, max_iterations, False
 
 
-def apply_v_cycle(hierarchy: Hierarchy, rhs: np.ndarray) -> np.ndarray:
-    """One V-cycle of ``hierarchy`` applied to ``rhs`` (the preconditioner, for tests)."""
-    h = hierarchy
-    total = int(h.sizes.sum())
-    out = np.empty(int(h.sizes[0]))
-    _v_cycle(h.sizes, h.row_offset, h.a_ptr, h.a_idx, h.a_val, h.a_row, h.p_ptr, h.p_idx,
-             h.p_val, h.p_row, h.r_ptr, h.r_idx, h.r_val, h.r_row, h.coarse_inverse,
-             np.ascontiguousarray(rhs, dtype=np.float64), out, np.zeros(total),
-             np.zeros(total), np.zeros(total), np.zeros(int(h.sizes[0])))
+def apply_v_cycle(hierarchy: Hierarchy, matrix: sp.csr_matrix, rhs: np.ndarray) -> np.ndarray:
+    """One V-cycle of ``hierarchy``, smoothing ``matrix`` on the finest level, applied to
+    ``rhs`` (the preconditioner as a function)."""
+    out = np.empty(int(hierarchy.sizes[0]))
+    _v_cycle(hierarchy, _fine(matrix), np.ascontiguousarray(rhs, dtype=np.float64), out,
+             _Workspace(hierarchy))
     return out

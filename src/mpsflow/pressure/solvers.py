@@ -58,10 +58,9 @@ class SolveResult:
     converged: bool
 
 
-def amg_operator(hierarchy: Hierarchy) -> spla.LinearOperator:
-    """One V-cycle of ``hierarchy`` as an operator (the preconditioner of BiCGSTAB)."""
-    n = int(hierarchy.sizes[0])
-    return spla.LinearOperator((n, n), matvec=lambda v: apply_v_cycle(hierarchy, v),
+def amg_operator(hierarchy: Hierarchy, matrix: sp.csr_matrix) -> spla.LinearOperator:
+    """One V-cycle of ``hierarchy`` for ``matrix`` as an operator (BiCGSTAB's preconditioner)."""
+    return spla.LinearOperator(matrix.shape, matvec=lambda v: apply_v_cycle(hierarchy, matrix, v),
                                dtype=float)
 
 
@@ -116,7 +115,7 @@ def solve_ppe(
 
         krylov = spla.cg if method == "cg" else spla.bicgstab
         if isinstance(m, Hierarchy):
-            m = amg_operator(m)
+            m = amg_operator(m, matrix)
         x, info = krylov(matrix, rhs, x0=x0, rtol=rtol, atol=0.0, maxiter=max_iterations,
                          M=m, callback=count)
         converged = info == 0
@@ -158,7 +157,7 @@ class PPESolver:
                 or self._matrix.shape != matrix.shape or self._age >= self.reuse_steps)
 
     def _build(self, matrix: sp.csr_matrix) -> None:
-        self._matrix = matrix
+        self._matrix, self._hierarchy = matrix, None  # the old one goes before the new one comes
         self._hierarchy = build_hierarchy(matrix)
         self._age = 0
         self._baseline = 0
