@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -139,3 +141,13 @@ def test_run_of_another_configuration_is_replaced_not_resumed(tmp_path: Path) ->
     assert "resumed" not in (folder / "run.log").read_text()
     stored = tomllib.loads((folder / "config.toml").read_text())
     assert stored["numerics"]["source"] == "ddaf"
+
+
+def test_study_worker_exits_when_its_parent_is_gone():
+    # exit_with_parent (run by every pool worker) ends the process once the study
+    # process that started it is no longer its parent; a pid that is not the parent
+    # stands in for a study that was killed.
+    script = ("import os; from mpsflow.studies.runner import exit_with_parent; "
+              "exit_with_parent(os.getppid() + 10**6, poll=0.05)")
+    done = subprocess.run([sys.executable, "-c", script], timeout=60)
+    assert done.returncode == 1

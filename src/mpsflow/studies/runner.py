@@ -16,6 +16,8 @@ import json
 import multiprocessing
 import os
 import shutil
+import threading
+import time
 import tomllib
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -75,10 +77,25 @@ def is_finished(spec: RunSpec, run_dir: Path) -> bool:
     return _same_config(spec, run_dir)
 
 
-def _init_worker() -> None:
+def exit_with_parent(parent: int, poll: float = 2.0) -> None:
+    """Block until the process ``parent`` is no longer this process's parent, then exit.
+
+    Run in a daemon thread of every study worker: a study killed outright (SIGKILL, or a
+    SIGTERM to the study process alone) would otherwise leave its workers computing.
+    Results are written atomically and runs resume from their checkpoints, so an abrupt
+    exit loses at most the steps since the last checkpoint.
+    """
+    while os.getppid() == parent:
+        time.sleep(poll)
+    os._exit(1)
+
+
+def _init_worker(pool_worker: bool = True) -> None:
     import numba
 
     numba.set_num_threads(1)
+    if pool_worker:
+        threading.Thread(target=exit_with_parent, args=(os.getppid(),), daemon=True).start()
 
 
 def _same_config(spec: RunSpec, run_dir: Path) -> bool:
@@ -146,7 +163,7 @@ def run_all(specs: Sequence[RunSpec], out_dir: str | Path, workers: int | None =
         return folders
     workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
     if workers == 1:
-        _init_worker()
+        _init_worker(pool_worker=False)
         for spec in todo:
             execute(spec, str(folders[spec.label]))
             done += 1
