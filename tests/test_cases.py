@@ -68,8 +68,10 @@ def test_hydrostatic_keeps_particles(hydrostatic_run: tuple[str, cases.Simulatio
 SDAF_WALL_XFAIL = pytest.mark.xfail(
     strict=True,
     reason="SDAF as reconstructed (equations.md section 6) equals BDAF + u_i . V S_i: a fluid "
-    "particle moving into the floor sees that as expansion; one particle slips between the "
-    "floor's wall particles at 0.185 s (docs/validation/core.md)",
+    "particle moving into the floor sees that as expansion; particles slip between the "
+    "floor's wall particles (one at 0.185 s in 2026-12 runs; with the compiled AMG solver two, "
+    "which then leave the domain: when and how many varies with round-off; "
+    "docs/validation/core.md)",
 )
 
 
@@ -100,7 +102,10 @@ def test_dam_break_no_particle_through_a_wall(dam_break_run: tuple,
     source, sim, _ = dam_break_run
     if source == "sdaf":
         request.applymarker(SDAF_WALL_XFAIL)
+    # now, and at any step before: a particle that went through a wall and then left
+    # the domain is gone from the state but not from the health monitor's record
     assert fluid_inside_tank(sim), source
+    assert not sim.health.crossed_ids, (source, sorted(sim.health.crossed_ids))
 
 
 def test_dam_break_surge_front(dam_break_run: tuple) -> None:
