@@ -200,3 +200,36 @@ def test_cli_health_stop_is_one_line_with_status_3(tmp_path: Path) -> None:
     assert "exceeds health.max_speed" in lines[0]
     assert f"saved: mpsflow run --resume {out}" in lines[0]
     assert (out / CHECKPOINT_NAME).exists()
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_compiled_screens_match_numpy(seed):
+    # The per-step screens (health.py, particles.py) are compiled single passes; they
+    # must flag exactly what the numpy expressions they replaced flag, NaN and inf included.
+    from mpsflow.health import _fluid_speed_max, _non_finite
+    from mpsflow.particles import WALL, fluid_outside_box
+
+    rng = np.random.default_rng(seed)
+    for _ in range(40):
+        n, d = int(rng.integers(1, 300)), int(rng.integers(2, 4))
+        pos, vel, p = rng.uniform(-0.2, 1.2, (n, d)), rng.normal(size=(n, d)), rng.normal(size=n)
+        for arr in (pos, vel, p):
+            hit = rng.uniform(size=arr.shape) < 0.02
+            arr[hit] = rng.choice([np.nan, np.inf, -np.inf], int(hit.sum()))
+        kind = rng.choice([FLUID, WALL], n).astype(np.int8)
+        lo, up = np.zeros(d), np.ones(d)
+        inside = np.all((pos >= lo) & (pos <= up), axis=1)
+        assert np.array_equal(fluid_outside_box(pos, kind, lo, up, False),
+                              (kind == FLUID) & ~inside)
+        below_top = (pos >= lo).all(axis=1) & (pos[:, :-1] <= up[:-1]).all(axis=1)
+        assert np.array_equal(fluid_outside_box(pos, kind, lo, up, True),
+                              (kind == FLUID) & ~below_top & (pos[:, -1] < up[-1]))
+        finite = np.isfinite(p) & np.isfinite(pos).all(axis=1) & np.isfinite(vel).all(axis=1)
+        assert np.array_equal(_non_finite(p, pos, vel), ~finite)
+        v = vel[kind == FLUID]
+        speed = np.sqrt(np.einsum("ij,ij->i", v, v))
+        fastest = _fluid_speed_max(vel, kind)
+        if np.isnan(speed).any():
+            assert np.isnan(fastest)
+        else:
+            np.testing.assert_allclose(fastest, speed.max(initial=0.0), rtol=1e-14)

@@ -32,8 +32,9 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit, prange
 
-from .particles import FLUID, ParticleState
+from .particles import FLUID, ParticleState, fluid_outside_box
 
 #: Most events of one kind kept in the list; later ones are only counted.
 MAX_EVENTS_PER_KIND: int = 20
@@ -174,8 +175,7 @@ class HealthMonitor:
                          "velocity") -> None:
         """NaN or inf in pressure, position or velocity (``bad``: indices found elsewhere)."""
         if bad is None:
-            mask = ~(np.isfinite(state.pressure) & np.isfinite(state.position).all(axis=1)
-                     & np.isfinite(state.velocity).all(axis=1))
+            mask = _non_finite(state.pressure, state.position, state.velocity)
             if not mask.any():
                 return
             bad = np.flatnonzero(mask)
@@ -198,6 +198,8 @@ class HealthMonitor:
 
     def _check_speed(self, state: ParticleState, step: int, time: float) -> None:
         if self.max_speed is None:
+            return
+        if not _fluid_speed_max(state.velocity, state.kind) > self.max_speed:  # the fast path
             return
         speed = _speeds(state)
         fast = speed > self.max_speed
@@ -288,8 +290,9 @@ class HealthMonitor:
         lines (requires a tank)."""
         assert self.tank_bounds is not None
         lower, upper = self.tank_bounds
-        inside = (position >= lower).all(axis=1) & (position[:, :-1] <= upper[:-1]).all(axis=1)
-        return ~inside & (position[:, -1] < upper[-1])
+        kind = np.full(position.shape[0], FLUID, dtype=np.int8)
+        return fluid_outside_box(position, kind, np.asarray(lower, dtype=float),
+                                 np.asarray(upper, dtype=float), True)
 
     def beyond_walls(self, state: ParticleState) -> np.ndarray:
         """Mask of fluid particles below the walls' top and beyond the centre line of the
@@ -302,7 +305,9 @@ class HealthMonitor:
         """
         if self.tank_bounds is None:
             return np.zeros(state.n, dtype=bool)
-        return (state.kind == FLUID) & self._outside_walls(state.position)
+        lower, upper = self.tank_bounds
+        return fluid_outside_box(state.position, state.kind, np.asarray(lower, dtype=float),
+                                 np.asarray(upper, dtype=float), True)
 
     def report(self) -> dict[str, Any]:
         """Summary entries: the event list, suppressed counts and wall crossings."""
@@ -321,3 +326,37 @@ def _speeds(state: ParticleState) -> np.ndarray:
     """Speeds of the fluid particles (in fluid order)."""
     v = state.velocity[state.kind == FLUID]
     return np.sqrt(np.einsum("ij,ij->i", v, v))
+
+
+@njit(cache=True, parallel=True)
+def _non_finite(pressure, position, velocity):  # noqa: ANN001, ANN202
+    """Mask of the particles with a NaN or inf in pressure, position or velocity."""
+    n, d = position.shape
+    out = np.zeros(n, dtype=np.bool_)
+    for i in prange(n):
+        bad = not np.isfinite(pressure[i])
+        for k in range(d):
+            if not (np.isfinite(position[i, k]) and np.isfinite(velocity[i, k])):
+                bad = True
+        out[i] = bad
+    return out
+
+
+@njit(cache=True, parallel=True)
+def _fluid_speed_max(velocity, kind):  # noqa: ANN001, ANN202
+    """Largest fluid speed (NaN if a fluid velocity is NaN; 0 without fluid)."""
+    n, d = velocity.shape
+    speed2 = np.zeros(n)
+    for i in prange(n):
+        if kind[i] == FLUID:
+            s = 0.0
+            for k in range(d):
+                s += velocity[i, k] * velocity[i, k]
+            speed2[i] = s
+    best = 0.0
+    for i in range(n):
+        if speed2[i] != speed2[i]:
+            return speed2[i]
+        if speed2[i] > best:
+            best = speed2[i]
+    return np.sqrt(best)

@@ -29,7 +29,7 @@ import numpy as np
 from . import operators
 from .kernels import QUADRATIC_SUPPORT, quadratic_alpha
 from .neighbors import NeighborList
-from .particles import DUMMY, FLUID, ParticleState
+from .particles import DUMMY, FLUID, ParticleState, fluid_outside_box
 from .pressure import SOURCE_TERMS, PPESolver, SourceContext, assemble_ppe
 
 DENSITY_MODELS: tuple[str, ...] = ("summation", "constant", "pnd")
@@ -258,8 +258,8 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
 
 def outside_fluid(state: ParticleState, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     """Mask of the fluid particles outside the box [lower, upper] or with non-finite position."""
-    inside = np.all((state.position >= lower) & (state.position <= upper), axis=1)
-    return (state.kind == FLUID) & ~inside
+    return fluid_outside_box(state.position, state.kind, np.asarray(lower, dtype=float),
+                             np.asarray(upper, dtype=float), False)
 
 
 def remove_outside(state: ParticleState, lower: np.ndarray, upper: np.ndarray) -> int:

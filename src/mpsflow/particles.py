@@ -14,11 +14,38 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit, prange
 
 FLUID: int = 0
 WALL: int = 1
 DUMMY: int = 2
 KIND_NAMES: dict[int, str] = {FLUID: "fluid", WALL: "wall", DUMMY: "dummy"}
+
+
+@njit(cache=True, parallel=True)
+def fluid_outside_box(position, kind, lower, upper, open_top):  # noqa: ANN001, ANN201
+    """Mask of the fluid particles outside the box [lower, upper] (one compiled pass).
+
+    A non-finite coordinate counts as outside. With ``open_top`` the last coordinate
+    has no upper bound and only particles below ``upper[-1]`` are reported (a particle
+    beyond a side wall but above the walls' top is not inside a wall).
+    """
+    n, d = position.shape
+    out = np.zeros(n, dtype=np.bool_)
+    for i in prange(n):
+        if kind[i] != FLUID:
+            continue
+        inside = True
+        for k in range(d):
+            x = position[i, k]
+            above = not (open_top and k == d - 1) and not x <= upper[k]
+            if above or not x >= lower[k]:
+                inside = False
+        if open_top:
+            out[i] = not inside and position[i, d - 1] < upper[d - 1]
+        else:
+            out[i] = not inside
+    return out
 
 
 @dataclass
