@@ -43,23 +43,19 @@ def unsigned(a: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
-def squared_distance(position, i, j):
-    """|r_j - r_i|^2 of particles i and j (rows of ``position``), in any dimension."""
+def squared_distance_rows(a, i, b, j):
+    """|b_j - a_i|^2 of row i of ``a`` and row j of ``b`` (position arrays), in any dimension."""
     r2 = 0.0
-    for k in range(position.shape[1]):
-        dx = position[j, k] - position[i, k]
+    for k in range(a.shape[1]):
+        dx = b[j, k] - a[i, k]
         r2 += dx * dx
     return r2
 
 
 @njit(cache=True, inline="always")
-def squared_distance_between(a, b, i):
-    """|a_i - b_i|^2 of row i of two position arrays."""
-    r2 = 0.0
-    for k in range(a.shape[1]):
-        dx = a[i, k] - b[i, k]
-        r2 += dx * dx
-    return r2
+def squared_distance(position, i, j):
+    """|r_j - r_i|^2 of particles i and j (rows of ``position``), in any dimension."""
+    return squared_distance_rows(position, i, position, j)
 
 
 @njit(cache=True)
@@ -301,7 +297,7 @@ def _max_displacement2(position, reference):
     n = position.shape[0]
     d2 = np.zeros(n)
     for i in prange(n):
-        d2[i] = squared_distance_between(position, reference, i)
+        d2[i] = squared_distance_rows(reference, i, position, i)
     best = 0.0
     for i in range(n):
         if d2[i] != d2[i]:

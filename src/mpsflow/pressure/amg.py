@@ -118,6 +118,15 @@ def build_hierarchy(matrix: sp.csr_matrix, max_coarse: int = 200) -> Hierarchy:
                      p_row, r_ptr, r_idx, r_val, r_row, np.ascontiguousarray(coarse_inverse))
 
 
+@numba.njit(cache=True, inline="always")
+def _sum_in_order(partial: np.ndarray) -> float:
+    """partial[0] + partial[1] + ..., left to right (the same order for any thread count)."""
+    total = 0.0
+    for blk in range(partial.shape[0]):
+        total += partial[blk]
+    return total
+
+
 @numba.njit(parallel=True, cache=True)
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
     """sum(a * b), added in fixed blocks so the result is independent of the threads."""
@@ -129,10 +138,7 @@ def _dot(a: np.ndarray, b: np.ndarray) -> float:
         for i in range(blk * BLOCK, min(n, (blk + 1) * BLOCK)):
             s += a[i] * b[i]
         partial[blk] = s
-    total = 0.0
-    for blk in range(nblocks):
-        total += partial[blk]
-    return total
+    return _sum_in_order(partial)
 
 
 #: Modes of :func:`_spmv`.
@@ -255,10 +261,7 @@ def _cg_update(alpha, d, q, x, r):  # noqa: ANN001, ANN202
             r[i] -= alpha * q[i]
             s += r[i] * r[i]
         partial[blk] = s
-    total = 0.0
-    for blk in range(nblocks):
-        total += partial[blk]
-    return total
+    return _sum_in_order(partial)
 
 
 @numba.njit(parallel=True, cache=True)
