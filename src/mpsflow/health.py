@@ -285,12 +285,13 @@ class HealthMonitor:
                 f"the tank's first wall layer (ids {new[:5]}, first at "
                 f"{_vec(positions[k])})", False, new[:5], _vec(positions[k])))
 
-    def _outside_walls(self, position: np.ndarray) -> np.ndarray:
-        """Mask of positions below the walls' top and beyond the first wall layers' centre
-        lines (requires a tank)."""
+    def _outside_walls(self, position: np.ndarray, kind: np.ndarray | None = None) -> np.ndarray:
+        """Mask of the (fluid, when ``kind`` is given) positions below the walls' top and beyond
+        the first wall layers' centre lines (requires a tank)."""
         assert self.tank_bounds is not None
         lower, upper = self.tank_bounds
-        kind = np.full(position.shape[0], FLUID, dtype=np.int8)
+        if kind is None:
+            kind = np.full(position.shape[0], FLUID, dtype=np.int8)
         return fluid_outside_box(position, kind, np.asarray(lower, dtype=float),
                                  np.asarray(upper, dtype=float), True)
 
@@ -305,9 +306,7 @@ class HealthMonitor:
         """
         if self.tank_bounds is None:
             return np.zeros(state.n, dtype=bool)
-        lower, upper = self.tank_bounds
-        return fluid_outside_box(state.position, state.kind, np.asarray(lower, dtype=float),
-                                 np.asarray(upper, dtype=float), True)
+        return self._outside_walls(state.position, state.kind)
 
     def report(self) -> dict[str, Any]:
         """Summary entries: the event list, suppressed counts and wall crossings."""

@@ -5,8 +5,8 @@ BiCGSTAB and a sparse direct solve are offered for comparison. Preconditioners:
 none, Jacobi (diagonal), and classical (Ruge-Stueben) algebraic multigrid from
 pyamg, the multigrid made for M-matrices, whose iteration count stays nearly
 flat as the particle number grows. pyamg builds the hierarchy; the V-cycle and,
-for CG, the whole Krylov loop run compiled and thread-parallel
-(:mod:`mpsflow.pressure.amg`).
+for CG, every matrix pass and vector update of the Krylov loop run in compiled,
+thread-parallel kernels (:mod:`mpsflow.pressure.amg`).
 
 An AMG hierarchy costs several solves to build, and the PPE matrix changes
 little from one step to the next. :class:`PPESolver` therefore keeps the
