@@ -163,9 +163,10 @@ def _spmv(ptr, idx, val, row0, x, b, out, mode):  # noqa: ANN001, ANN202
 
 
 @numba.njit(parallel=True, cache=True)
-def _hybrid_sweep(ptr, idx, val, row0, b, x, x_old, forward):  # noqa: ANN001, ANN202
-    """One hybrid Gauss-Seidel sweep on A x = b (Gauss-Seidel inside fixed row blocks,
-    Jacobi across them, reading ``x_old``, a copy of x from before the sweep)."""
+def _backward_sweep(ptr, idx, val, row0, b, x, x_old):  # noqa: ANN001, ANN202
+    """One backward hybrid Gauss-Seidel sweep on A x = b: Gauss-Seidel inside fixed row
+    blocks, last row first, and Jacobi across them, reading ``x_old``, a copy of x from
+    before the sweep (the adjoint of :func:`_forward_sweep_from_zero`'s sweep)."""
     n = b.shape[0]
     for i in prange(n):
         x_old[i] = x[i]
@@ -173,8 +174,7 @@ def _hybrid_sweep(ptr, idx, val, row0, b, x, x_old, forward):  # noqa: ANN001, A
     for blk in prange(nblocks):
         lo = blk * BLOCK
         hi = min(n, lo + BLOCK)
-        for step in range(hi - lo):
-            i = lo + step if forward else hi - 1 - step
+        for i in range(hi - 1, lo - 1, -1):
             s = b[i]
             diag = 0.0
             for k in range(ptr[row0 + i], ptr[row0 + i + 1]):
@@ -189,6 +189,35 @@ def _hybrid_sweep(ptr, idx, val, row0, b, x, x_old, forward):  # noqa: ANN001, A
                 x[i] = s / diag
 
 
+@numba.njit(parallel=True, cache=True)
+def _forward_sweep_from_zero(ptr, idx, val, row0, b, x):  # noqa: ANN001, ANN202
+    """One forward hybrid Gauss-Seidel sweep on A x = b from x = 0 (the pre-smoother).
+
+    Gauss-Seidel inside fixed row blocks, first row first, Jacobi across them. From
+    a zero guess only the already updated rows of the own block, lo <= j < i,
+    contribute, so with sorted column indices a row is read only up to its
+    diagonal and no copy of x is needed: half the matrix traffic of a general
+    sweep, with the same result (the terms skipped are products with zeros).
+    """
+    n = b.shape[0]
+    nblocks = (n + BLOCK - 1) // BLOCK
+    for blk in prange(nblocks):
+        lo = blk * BLOCK
+        hi = min(n, lo + BLOCK)
+        for i in range(lo, hi):
+            s = b[i]
+            diag = 0.0
+            for k in range(ptr[row0 + i], ptr[row0 + i + 1]):
+                j = idx[k]
+                if j >= i:
+                    if j == i:
+                        diag = val[k]
+                    break
+                if j >= lo:
+                    s -= val[k] * x[j]
+            x[i] = s / diag if diag != 0.0 else 0.0
+
+
 class _Workspace:
     """Vectors of every level (stacked) reused by the V-cycles of one solve."""
 
@@ -199,7 +228,10 @@ class _Workspace:
 
 
 def _fine(matrix: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """CSR arrays of ``matrix`` in the kernels' types (unsigned pointers and indices)."""
+    """CSR arrays of ``matrix`` in the kernels' types (unsigned pointers and indices),
+    column indices sorted within rows (the zero-guess sweep relies on it)."""
+    if not matrix.has_sorted_indices:
+        matrix.sort_indices()
     return matrix.indptr.astype(np.uint64), unsigned(matrix.indices), matrix.data
 
 
@@ -231,9 +263,8 @@ def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, np.ndarray, np.ndarray], rhs:
     for lev in range(levels - 1):
         o, n = offset[lev], sizes[lev]
         b, x, r = bs[o:o + n], xs[o:o + n], rs[o:o + n]
-        x[:] = 0.0
         a = matrix(lev)
-        _hybrid_sweep(*a, b, x, scratch[:n], True)
+        _forward_sweep_from_zero(*a, b, x)
         _spmv(*a, x, b, r, _RESIDUAL)
         oc, nc = offset[lev + 1], sizes[lev + 1]
         _spmv(h.r_ptr, h.r_idx, h.r_val, int(h.r_row[lev]), r, r, bs[oc:oc + nc], _SET)
@@ -244,7 +275,7 @@ def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, np.ndarray, np.ndarray], rhs:
         oc, nc = offset[lev + 1], sizes[lev + 1]
         b, x = bs[o:o + n], xs[o:o + n]
         _spmv(h.p_ptr, h.p_idx, h.p_val, int(h.p_row[lev]), xs[oc:oc + nc], x, x, _ADD)
-        _hybrid_sweep(*matrix(lev), b, x, scratch[:n], False)
+        _backward_sweep(*matrix(lev), b, x, scratch[:n])
     out[:] = xs[: sizes[0]]
 
 
