@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import integrate
 
 from mpsflow.kernels import (
@@ -13,6 +15,7 @@ from mpsflow.kernels import (
     mps_weight,
     quadratic_alpha,
     quadratic_dw,
+    quadratic_dw_over_r,
     quadratic_w,
 )
 
@@ -127,22 +130,21 @@ def test_quadratic_vanishes_beyond_support(factor):
 
 
 def test_mps_weight_values():
-    # Section 3: w(r) = r_e/r - 1 for 0 < r < r_e, else 0. With r_e = 2.1 l0:
-    # w(l0) = 1.1, w(sqrt2 l0) = 2.1/sqrt2 - 1, w(2 l0) = 0.05.
+    # Section 3: w(r) = r_e/r - 1 for 0 < r < r_e, else 0, evaluated from r^2. With
+    # r_e = 2.1 l0: w(l0) = 1.1, w(sqrt2 l0) = 2.1/sqrt2 - 1, w(2 l0) = 0.05.
     l0 = 0.01
     re = 2.1 * l0
-    assert mps_weight(l0, re) == pytest.approx(1.1, rel=1e-14)
-    assert mps_weight(math.sqrt(2) * l0, re) == pytest.approx(2.1 / math.sqrt(2) - 1, rel=1e-14)
-    assert mps_weight(2 * l0, re) == pytest.approx(0.05, rel=1e-12)
-    assert mps_weight(0.5 * l0, re) == pytest.approx(3.2, rel=1e-14)
+    assert mps_weight(l0**2, re) == pytest.approx(1.1, rel=1e-14)
+    assert mps_weight(2 * l0**2, re) == pytest.approx(2.1 / math.sqrt(2) - 1, rel=1e-14)
+    assert mps_weight((2 * l0) ** 2, re) == pytest.approx(0.05, rel=1e-12)
+    assert mps_weight((0.5 * l0) ** 2, re) == pytest.approx(3.2, rel=1e-14)
     # zero at and beyond r_e, and at r = 0 (self / coincident particle excluded)
-    assert mps_weight(re, re) == 0.0
-    assert mps_weight(1.0001 * re, re) == 0.0
-    assert mps_weight(10 * re, re) == 0.0
+    assert mps_weight(re**2, re) == 0.0
+    assert mps_weight((1.0001 * re) ** 2, re) == 0.0
+    assert mps_weight((10 * re) ** 2, re) == 0.0
     assert mps_weight(0.0, re) == 0.0
-    assert mps_weight(-l0, re) == 0.0
     # continuity at r_e from inside
-    assert 0.0 < mps_weight(re * (1 - 1e-9), re) < 2e-9
+    assert 0.0 < mps_weight((re * (1 - 1e-9)) ** 2, re) < 2e-9
 
 
 def test_mps_weight_formula_random():
@@ -150,7 +152,21 @@ def test_mps_weight_formula_random():
     rng = np.random.default_rng(1)
     re = 0.04
     r = np.sort(rng.uniform(1e-6, re * 0.999999, 200))
-    w = np.array([mps_weight(x, re) for x in r])
+    w = np.array([mps_weight(x * x, re) for x in r])
     np.testing.assert_allclose(w, re / r - 1.0, rtol=1e-13)
     assert np.all(np.diff(w) < 0.0)
     assert np.all(w > 0.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(q=st.floats(0.0, 3.0), h=st.sampled_from(H_VALUES), dim=st.sampled_from([1, 2, 3]))
+def test_dw_over_r_is_derivative_over_distance(q, h, dim):
+    # Section 4: the factor of grad_i W_ij = (W'(r)/r) r_ij; zero outside the
+    # support and at r = 0 (no direction).
+    alpha = quadratic_alpha(h, dim)
+    r = q * h
+    got = quadratic_dw_over_r(r, h, alpha)
+    if r == 0.0 or q >= 2.0:
+        assert got == 0.0
+    else:
+        assert got == pytest.approx(quadratic_dw(r, h, alpha) / r, rel=1e-12, abs=1e-12 * alpha / h**2)

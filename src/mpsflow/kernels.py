@@ -1,6 +1,6 @@
 """Weight and kernel functions (equations.md sections 3 and 4).
 
-* The MPS weight ``w(r) = r_e / r - 1`` (section 3), used for the particle
+* The MPS weight ``w(r) = r_e / r - 1`` (section 3, evaluated from r^2), used for the particle
   number density, the free-surface test, the MPS gradient and the MPS Laplacian.
 * The quadratic SPH kernel of Johnson, Stryk & Beissel (1996) (section 4,
   the paper's eqs. 15-16) with support radius 2h, used for the SPH density,
@@ -33,11 +33,15 @@ def quadratic_alpha(h: float, dim: int) -> float:
 
 
 @njit(cache=True, inline="always")
-def mps_weight(r: float, re: float) -> float:
-    """MPS weight w(r) = r_e/r - 1 for 0 < r < r_e, else 0 (section 3)."""
-    if r <= 0.0 or r >= re:
+def mps_weight(r2: float, re: float) -> float:
+    """MPS weight w(r) = r_e/r - 1 for 0 < r < r_e, else 0 (section 3), of r2 = r^2.
+
+    Taking the squared distance lets the pair loops skip the square root for
+    the pairs beyond r_e.
+    """
+    if r2 <= 0.0 or r2 >= re * re:
         return 0.0
-    return re / r - 1.0
+    return re / math.sqrt(r2) - 1.0
 
 
 @njit(cache=True, inline="always")
@@ -56,3 +60,14 @@ def quadratic_dw(r: float, h: float, alpha: float) -> float:
     if q >= 2.0:
         return 0.0
     return alpha / h * (0.375 * q - 0.75)
+
+
+@njit(cache=True, inline="always")
+def quadratic_dw_over_r(r: float, h: float, alpha: float) -> float:
+    """W'(r) / r = (alpha_d / h)(3/(8h) - 3/(4r)) on 0 < r < 2h, else 0 (section 4).
+
+    The factor of grad_i W_ij = (W'(r)/r) r_ij, written with one division by r.
+    """
+    if r >= 2.0 * h or r <= 0.0:
+        return 0.0
+    return alpha / h * (0.375 / h - 0.75 / r)

@@ -17,7 +17,7 @@ import itertools
 import numpy as np
 from numba import njit, prange
 
-from .kernels import mps_weight, quadratic_dw, quadratic_w
+from .kernels import mps_weight, quadratic_dw, quadratic_dw_over_r, quadratic_w
 from .neighbors import squared_distance
 from .particles import DUMMY, FLUID
 
@@ -64,7 +64,7 @@ def pnd(position, kind, indptr, indices, re):
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
             r2 = squared_distance(position, i, j)
-            s += mps_weight(np.sqrt(r2), re)
+            s += mps_weight(r2, re)
         out[i] = s
     return out
 
@@ -101,9 +101,12 @@ def divergence(position, velocity, kind, density, indptr, indices, h, alpha, mas
     * SDAF: D_i = rho_i sum_j m (u_i/rho_i^2 + u_j/rho_j^2) . grad_i W_ij
 
     Neighbours j are fluid and wall particles (walls carry u = 0); dummy rows are 0.
+    With grad_i W_ij = (W'/r) r_ij each pair term is (W'/r) times a dot product
+    with r_ij = r_i - r_j; the formula is chosen outside the dimension loop.
     """
     n, d = position.shape
     out = np.zeros(n)
+    support2 = 4.0 * h * h
     for i in prange(n):
         if kind[i] == DUMMY:
             continue
@@ -114,21 +117,24 @@ def divergence(position, velocity, kind, density, indptr, indices, h, alpha, mas
             if kind[j] == DUMMY:
                 continue
             r2 = squared_distance(position, i, j)
-            r = np.sqrt(r2)
-            if r >= 2.0 * h or r == 0.0:
+            if r2 >= support2 or r2 == 0.0:
                 continue
-            f = quadratic_dw(r, h, alpha) / r  # grad_i W_ij = f * (r_i - r_j)
-            rho_j = density[j]
             dot = 0.0
-            for k in range(d):
-                g = f * (position[i, k] - position[j, k])
-                if formula == BDAF:
-                    dot += velocity[j, k] / rho_j * g
-                elif formula == DDAF:
-                    dot += (velocity[j, k] - velocity[i, k]) * g
-                else:
-                    dot += (velocity[i, k] / (rho_i * rho_i) + velocity[j, k] / (rho_j * rho_j)) * g
-            s += mass * dot
+            if formula == BDAF:
+                for k in range(d):
+                    dot += velocity[j, k] * (position[i, k] - position[j, k])
+                dot /= density[j]
+            elif formula == DDAF:
+                for k in range(d):
+                    dot += (velocity[j, k] - velocity[i, k]) * (position[i, k] - position[j, k])
+            else:
+                a = 1.0 / (rho_i * rho_i)
+                b = 1.0 / (density[j] * density[j])
+                for k in range(d):
+                    dot += (velocity[i, k] * a + velocity[j, k] * b) * (
+                        position[i, k] - position[j, k])
+            s += quadratic_dw_over_r(np.sqrt(r2), h, alpha) * dot
+        s *= mass
         if formula == BDAF:
             out[i] = s
         elif formula == DDAF:
@@ -187,7 +193,6 @@ def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
     m = field.shape[1]
     out = np.zeros((n, m))
     c = 2.0 * d / (lam * n0)
-    re2 = re * re
     for i in prange(n):
         if kind[i] != FLUID:
             continue
@@ -195,9 +200,9 @@ def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
             r2 = squared_distance(position, i, j)
-            if r2 >= re2 or r2 == 0.0:  # w = 0 (the square root is skipped)
+            w = mps_weight(r2, re)
+            if w == 0.0:
                 continue
-            w = re / np.sqrt(r2) - 1.0
             wsum += w
             for q in range(m):
                 out[i, q] += w * field[j, q]  # sum_j w_ij phi_j first
@@ -224,15 +229,14 @@ def mps_gradient(position, pressure, kind, indptr, indices, re, n0):
             j = indices[p]
             if kind[j] == DUMMY:
                 continue
-            r2 = squared_distance(position, i, j)
-            if r2 < re * re and pressure[j] < p_hat:
+            if pressure[j] < p_hat and squared_distance(position, i, j) < re * re:
                 p_hat = pressure[j]
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
             if kind[j] == DUMMY:
                 continue
             r2 = squared_distance(position, i, j)
-            w = mps_weight(np.sqrt(r2), re)
+            w = mps_weight(r2, re)
             if w == 0.0:
                 continue
             f = (pressure[j] - p_hat) * w / r2
@@ -266,7 +270,7 @@ def sph_gradient(position, field, kind, density, indptr, indices, h, alpha, mass
             r = np.sqrt(r2)
             if r >= 2.0 * h or r == 0.0:
                 continue
-            f = mass * quadratic_dw(r, h, alpha) / r
+            f = mass * quadratic_dw_over_r(r, h, alpha)
             if form == GRADIENT_DIFFERENCE:
                 f *= (field[j] - field[i]) / rho_i
             else:

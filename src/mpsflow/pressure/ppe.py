@@ -40,12 +40,13 @@ LAPLACIANS: dict[str, int] = {"sph": LAPLACIAN_SPH, "mps": LAPLACIAN_MPS}
 
 
 @njit(cache=True, inline="always")
-def _pair_coefficient(r, laplacian, h, alpha, eta, volume, re, c_mps):
+def _pair_coefficient(r2, laplacian, h, alpha, eta, volume, re, c_mps):
+    """Laplacian coefficient a_ij >= 0 of a pair at squared distance r2 (0 outside reach)."""
     if laplacian == LAPLACIAN_SPH:
-        if r >= 2.0 * h:
+        if r2 >= 4.0 * h * h:
             return 0.0
-        return volume * sph_laplacian_weight(r, h, alpha, eta)
-    return c_mps * mps_weight(r, re)
+        return volume * sph_laplacian_weight(np.sqrt(r2), h, alpha, eta)
+    return c_mps * mps_weight(r2, re)
 
 
 @njit(cache=True, parallel=True)
@@ -64,7 +65,7 @@ def _fill_rows(position, kind, unknown, dirichlet, rows, indptr, indices, laplac
             if kind[j] == DUMMY:
                 continue
             r2 = squared_distance(position, i, j)
-            a = _pair_coefficient(np.sqrt(r2), laplacian, h, alpha, eta, volume, re, c_mps)
+            a = _pair_coefficient(r2, laplacian, h, alpha, eta, volume, re, c_mps)
             if not a > 0.0:  # NaN included
                 continue
             diag += a
