@@ -145,6 +145,8 @@ def test_mps_weight_values():
     assert mps_weight(0.0, re) == 0.0
     # continuity at r_e from inside
     assert 0.0 < mps_weight((re * (1 - 1e-9)) ** 2, re) < 2e-9
+    # a NaN distance stays NaN (the branch-free form must not hide it as w = 0)
+    assert math.isnan(mps_weight(float("nan"), re))
 
 
 def test_mps_weight_formula_random():
@@ -169,4 +171,5 @@ def test_dw_over_r_is_derivative_over_distance(q, h, dim):
     if r == 0.0 or q >= 2.0:
         assert got == 0.0
     else:
-        assert got == pytest.approx(quadratic_dw(r, h, alpha) / r, rel=1e-12, abs=1e-12 * alpha / h**2)
+        expected = quadratic_dw(r, h, alpha) / r
+        assert got == pytest.approx(expected, rel=1e-12, abs=1e-12 * alpha / h**2)

@@ -64,7 +64,8 @@ def pnd(position, kind, indptr, indices, re):
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
             r2 = squared_distance(position, i, j)
-            s += mps_weight(r2, re)
+            if r2 < re * re:  # about half the list lies beyond r_e: skip its square roots
+                s += mps_weight(r2, re)
         out[i] = s
     return out
 
@@ -106,7 +107,6 @@ def divergence(position, velocity, kind, density, indptr, indices, h, alpha, mas
     """
     n, d = position.shape
     out = np.zeros(n)
-    support2 = 4.0 * h * h
     for i in prange(n):
         if kind[i] == DUMMY:
             continue
@@ -117,8 +117,6 @@ def divergence(position, velocity, kind, density, indptr, indices, h, alpha, mas
             if kind[j] == DUMMY:
                 continue
             r2 = squared_distance(position, i, j)
-            if r2 >= support2 or r2 == 0.0:
-                continue
             dot = 0.0
             if formula == BDAF:
                 for k in range(d):
@@ -185,29 +183,38 @@ def sph_laplacian(position, field, kind, indptr, indices, h, alpha, eta, volume)
 def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
     """MPS Laplacian <lap phi>_i = 2d/(lambda n0) sum_j (phi_j - phi_i) w_ij (section 3).
 
-    ``field`` has shape (N, m): each column is differentiated independently (a
-    velocity field gives the viscous term). All kinds are neighbours (walls and
-    dummies carry their own, zero, velocity); only fluid rows are computed.
+    ``field`` has shape (N, m), m <= 3: each column is differentiated
+    independently (a velocity field gives the viscous term). All kinds are
+    neighbours (walls and dummies carry their own, zero, velocity); only fluid
+    rows are computed. The sums run in scalar accumulators (one per column).
     """
     n, d = position.shape
     m = field.shape[1]
+    if m > 3:
+        raise ValueError("mps_laplacian: at most 3 field components")
     out = np.zeros((n, m))
     c = 2.0 * d / (lam * n0)
     for i in prange(n):
         if kind[i] != FLUID:
             continue
         wsum = 0.0
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
-            r2 = squared_distance(position, i, j)
-            w = mps_weight(r2, re)
-            if w == 0.0:
-                continue
+            w = mps_weight(squared_distance(position, i, j), re)
             wsum += w
-            for q in range(m):
-                out[i, q] += w * field[j, q]  # sum_j w_ij phi_j first
-        for q in range(m):
-            out[i, q] = c * (out[i, q] - wsum * field[i, q])
+            s0 += w * field[j, 0]  # sum_j w_ij phi_j first
+            if m > 1:
+                s1 += w * field[j, 1]
+            if m > 2:
+                s2 += w * field[j, 2]
+        out[i, 0] = c * (s0 - wsum * field[i, 0])
+        if m > 1:
+            out[i, 1] = c * (s1 - wsum * field[i, 1])
+        if m > 2:
+            out[i, 2] = c * (s2 - wsum * field[i, 2])
     return out
 
 
@@ -236,10 +243,9 @@ def mps_gradient(position, pressure, kind, indptr, indices, re, n0):
             if kind[j] == DUMMY:
                 continue
             r2 = squared_distance(position, i, j)
-            w = mps_weight(r2, re)
-            if w == 0.0:
+            if r2 >= re * re:  # about half the list lies beyond r_e: skip its square roots
                 continue
-            f = (pressure[j] - p_hat) * w / r2
+            f = (pressure[j] - p_hat) * mps_weight(r2, re) / (r2 if r2 > 0.0 else 1.0)
             for k in range(d):
                 out[i, k] += f * (position[j, k] - position[i, k])
         for k in range(d):
@@ -266,11 +272,7 @@ def sph_gradient(position, field, kind, density, indptr, indices, h, alpha, mass
             j = indices[p]
             if kind[j] == DUMMY:
                 continue
-            r2 = squared_distance(position, i, j)
-            r = np.sqrt(r2)
-            if r >= 2.0 * h or r == 0.0:
-                continue
-            f = mass * quadratic_dw_over_r(r, h, alpha)
+            f = mass * quadratic_dw_over_r(np.sqrt(squared_distance(position, i, j)), h, alpha)
             if form == GRADIENT_DIFFERENCE:
                 f *= (field[j] - field[i]) / rho_i
             else:
