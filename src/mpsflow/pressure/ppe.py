@@ -49,28 +49,38 @@ def _pair_coefficient(r2, laplacian, h, alpha, eta, volume, re, c_mps):
     return c_mps * mps_weight(r2, re)
 
 
+#: Codes of :func:`_fill_rows`'s ``role`` array besides an unknown's index (>= 0).
+_ROLE_DIRICHLET: int = -1  # a free-surface particle: p = 0
+_ROLE_DUMMY: int = -2  # not part of the Laplacian
+
+
 @njit(cache=True, parallel=True)
-def _fill_rows(position, kind, unknown, dirichlet, rows, indptr, indices, laplacian, h, alpha,
-               eta, volume, re, c_mps, diag_extra, slot_ptr, cols, vals, counts, dirichlet_sum):
-    """Write each row into its slots slot_ptr[r]:slot_ptr[r+1] (room for every pair + diagonal)."""
+def _fill_rows(position, role, rows, indptr, indices, laplacian, h, alpha, eta, volume, re,
+               c_mps, diag_extra, slot_ptr, cols, vals, counts, dirichlet_sum):
+    """Write each row into its slots slot_ptr[r]:slot_ptr[r+1] (room for every pair + diagonal).
+
+    ``role[j]`` is j's unknown index, or _ROLE_DIRICHLET / _ROLE_DUMMY: one load per
+    neighbour decides how it enters the row.
+    """
     nrow = rows.shape[0]
     for r in prange(nrow):
         i = rows[r]
+        own_dirichlet = role[i] == _ROLE_DIRICHLET
         pos = slot_ptr[r]
         diag_pos = -1
         diag = diag_extra
         boundary = 0.0
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
-            if kind[j] == DUMMY:
+            uj = role[j]
+            if uj == _ROLE_DUMMY:
                 continue
             r2 = squared_distance(position, i, j)
             a = _pair_coefficient(r2, laplacian, h, alpha, eta, volume, re, c_mps)
             if not a > 0.0:  # NaN included
                 continue
             diag += a
-            uj = unknown[j]
-            if uj < 0 or dirichlet[j] or dirichlet[i]:
+            if uj < 0 or own_dirichlet:
                 boundary += a
                 continue
             if diag_pos < 0 and uj > r:
@@ -82,7 +92,7 @@ def _fill_rows(position, kind, unknown, dirichlet, rows, indptr, indices, laplac
         if diag_pos < 0:
             diag_pos = pos
             pos += 1
-        if dirichlet[i] and not diag > 0.0:
+        if own_dirichlet and not diag > 0.0:
             diag = 1.0  # a lone surface particle with no compressibility term
         cols[diag_pos] = r
         vals[diag_pos] = diag
@@ -173,10 +183,10 @@ def assemble_ppe(
     dirichlet = np.ascontiguousarray(surface & (kind != DUMMY))
     rows = np.flatnonzero(kind != DUMMY) if surface_rows else np.flatnonzero(
         (kind != DUMMY) & ~surface)
-    unknown = np.full(kind.shape[0], -1, dtype=np.int64)
-    unknown[rows] = np.arange(rows.shape[0])
-    args = (position, kind, unknown, dirichlet, rows, indptr, indices, code, h, alpha, eta,
-            volume, re_lap, c_mps)
+    role = np.full(kind.shape[0], _ROLE_DUMMY, dtype=np.int32)
+    role[rows] = np.arange(rows.shape[0], dtype=np.int32)
+    role[dirichlet] = _ROLE_DIRICHLET
+    args = (position, role, rows, indptr, indices, code, h, alpha, eta, volume, re_lap, c_mps)
     slot_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
     np.cumsum(indptr[rows + 1] - indptr[rows] + 1, out=slot_ptr[1:])
     cols = np.empty(slot_ptr[-1], dtype=np.int32)
