@@ -122,8 +122,15 @@ class Scheme:
 
     @property
     def sub_radii(self) -> tuple[float, ...]:
-        """Radii of the neighbour sub-lists worth keeping (shorter than :attr:`radius`)."""
-        return tuple(r for r in {self.near_radius, self.ppe_radius} if r < self.radius)
+        """Radii of the neighbour sub-lists worth keeping (shorter than :attr:`radius`).
+
+        The collision model gets its own list: its reach (0.5 l0 by default) holds a
+        few pairs per particle against some 25 within the kernel's reach.
+        """
+        radii = {self.near_radius, self.ppe_radius}
+        if self.collision:
+            radii.add(self.collision_distance)
+        return tuple(sorted(r for r in radii if r < self.radius))
 
 
 class PhaseTimer:

@@ -346,8 +346,12 @@ class NeighborList:
         return cls(radius, skin, indptr, indices, position.copy(), bounds, sub_radii=sub_radii)
 
     def _filter(self) -> None:
-        self._sub = {r: filter_pairs(self.reference, self.indptr, self.indices, r + self.skin)
-                     for r in self.sub_radii}
+        """Build the sub-lists, longest first, each filtered from the shortest list above it."""
+        self._sub = {}
+        source = (self.indptr, self.indices)
+        for r in sorted(self.sub_radii, reverse=True):
+            self._sub[r] = filter_pairs(self.reference, *source, r + self.skin)
+            source = self._sub[r]
 
     def pairs(self, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """CSR ``(indptr, indices)`` holding at least every pair closer than ``radius``."""
