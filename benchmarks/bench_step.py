@@ -8,6 +8,7 @@ fresh process (see :mod:`mpsflow.bench`), the same code as ``mpsflow bench``.
     python benchmarks/bench_step.py                                 # 5k, 20k, 100k; 1 thread
     python benchmarks/bench_step.py --sizes 10000 30000 100000 300000 1000000 --threads 1 2
     python benchmarks/bench_step.py --sizes 20000 --preconditioner jacobi --json out.json
+    python benchmarks/bench_step.py --sizes 20000 --threads 1 2 --repeat 3    # best and median
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, nargs="+", default=[1])
     parser.add_argument("--steps", type=int, default=40, help="timed steps per size")
     parser.add_argument("--warmup", type=int, default=5, help="untimed steps first")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="runs per size and thread count (fresh processes); best and median")
     parser.add_argument("--source", default="ddaf")
     parser.add_argument("--preconditioner", default="amg", choices=["amg", "jacobi", "none"])
     parser.add_argument("--sort-interval", type=int, default=100,
@@ -40,12 +43,14 @@ def main() -> None:
     rows = []
     for threads in args.threads:
         for size in args.sizes:
-            rows.append(bench.bench_isolated(size, threads, steps=args.steps,
+            rows.append(bench.bench_isolated(size, threads, repeat=args.repeat, steps=args.steps,
                                              warmup=args.warmup, source=args.source,
                                              overrides=overrides))
             r = rows[-1]
+            runs = ", ".join(f"{t:.2f}" for t in r["ms_per_step_runs"])
             print(f"{r['particles']:>9} particles, {threads} thread(s): {r['ms_per_step']:.2f} "
-                  f"ms/step, {r['particle_steps_per_second']:,.0f} particle-steps/s", flush=True)
+                  f"ms/step (runs: {runs}), {r['particle_steps_per_second']:,.0f} "
+                  "particle-steps/s", flush=True)
     print(bench.markdown_table(rows))
     for threads in args.threads:
         sel = [r for r in rows if r["threads"] == threads]

@@ -86,10 +86,14 @@ def test_bench_command_reports_throughput_and_phases(tmp_path: Path) -> None:
 
     out = tmp_path / "bench.json"
     result = CliRunner().invoke(main, ["bench", "--sizes", "300", "--threads", "1", "--steps",
-                                       "3", "--warmup", "1", "--json", str(out)])
+                                       "3", "--warmup", "1", "--repeat", "2", "--json", str(out)])
     assert result.exit_code == 0, result.output
-    assert "particle-steps/s" in result.output
+    assert "particle-steps/s" in result.output and "best of 2; median" in result.output
     row = json.loads(out.read_text())["rows"][0]
+    # two fresh-process runs: the fastest is reported, the median lies between the runs
+    runs = row["ms_per_step_runs"]
+    assert len(runs) == 2 and row["ms_per_step"] == min(runs)
+    assert min(runs) <= row["ms_per_step_median"] <= max(runs)
     assert row["threads"] == 1 and row["steps"] == 3 and row["particles"] > 250
     assert row["particle_steps_per_second"] > 0 and row["peak_rss_mb"] >= row["baseline_rss_mb"] > 0
     assert set(row["phase_ms_per_step"]) == set(PHASES)

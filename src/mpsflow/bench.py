@@ -88,11 +88,28 @@ def _child(threads: int, kwargs: dict[str, Any]) -> dict[str, Any]:
     return bench_step(**kwargs)
 
 
-def bench_isolated(size: int, threads: int, **kwargs: Any) -> dict[str, Any]:
-    """:func:`bench_step` in a fresh process with ``threads`` numba threads."""
+def bench_isolated(size: int, threads: int, repeat: int = 1, **kwargs: Any) -> dict[str, Any]:
+    """:func:`bench_step` in a fresh process with ``threads`` numba threads.
+
+    With ``repeat`` > 1 the measurement is made that many times, each in its own
+    process, and the fastest run is returned with ``ms_per_step_runs`` (every run)
+    and ``ms_per_step_median`` added: on a shared machine the best of several runs
+    is the steadiest estimate of what the code costs, the median of what a user sees.
+    """
+    if repeat < 1:
+        raise ValueError(f"repeat must be at least 1, got {repeat}")
     ctx = mp.get_context("spawn")
-    with ctx.Pool(1) as pool:
-        return pool.apply(_child, (threads, {"size": size, **kwargs}))
+    runs = []
+    for _ in range(repeat):
+        with ctx.Pool(1) as pool:
+            runs.append(pool.apply(_child, (threads, {"size": size, **kwargs})))
+    times = sorted(r["ms_per_step"] for r in runs)
+    best = min(runs, key=lambda r: r["ms_per_step"])
+    best["ms_per_step_runs"] = [r["ms_per_step"] for r in runs]
+    best["ms_per_step_median"] = float(times[len(times) // 2] if len(times) % 2
+                                       else 0.5 * (times[len(times) // 2 - 1]
+                                                   + times[len(times) // 2]))
+    return best
 
 
 def machine() -> str:
@@ -107,12 +124,17 @@ def machine() -> str:
 
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
-    """Benchmark rows as a Markdown table (phase columns in ms per step)."""
+    """Benchmark rows as a Markdown table (phase columns in ms per step, those of the
+    fastest run when a row was repeated)."""
     head = ["particles", "threads", "source", "ms/step", "particle-steps/s", "PPE it",
             *PHASES, "other", "peak RSS MB"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [f"{r['particles']}", f"{r['threads']}", r["source"], f"{r['ms_per_step']:.2f}",
+        runs = r.get("ms_per_step_runs", [r["ms_per_step"]])
+        step = f"{r['ms_per_step']:.2f}"
+        if len(runs) > 1:
+            step += f" (best of {len(runs)}; median {r['ms_per_step_median']:.2f})"
+        cells = [f"{r['particles']}", f"{r['threads']}", r["source"], step,
                  f"{r['particle_steps_per_second']:,.0f}", f"{r['ppe_iterations_mean']:.1f}",
                  *(f"{r['phase_ms_per_step'][p]:.2f}" for p in PHASES),
                  f"{r['other_ms_per_step']:.2f}", f"{r['peak_rss_mb']:.0f}"]

@@ -385,6 +385,9 @@ def study(name: str | None, out_dir: Path | None, reduced: bool, workers: int | 
               help="timed steps per size")
 @click.option("--warmup", default=5, show_default=True, type=click.IntRange(1),
               help="untimed steps first (compilation, first AMG hierarchy)")
+@click.option("--repeat", default=1, show_default=True, type=click.IntRange(1),
+              help="runs per size and thread count, each in a fresh process; the "
+              "fastest is reported, with the median")
 @click.option("--case", "case_name", default="dam-break", show_default=True,
               help="built-in case")
 @click.option("--source", default="ddaf", show_default=True, help="PPE source term")
@@ -392,8 +395,8 @@ def study(name: str | None, out_dir: Path | None, reduced: bool, workers: int | 
               help="configuration override, e.g. solver.preconditioner=jacobi")
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None,
               help="also write the results as JSON")
-def bench(sizes: str, threads: str | None, steps: int, warmup: int, case_name: str, source: str,
-          settings: tuple[str, ...], json_path: Path | None) -> None:
+def bench(sizes: str, threads: str | None, steps: int, warmup: int, repeat: int, case_name: str,
+          source: str, settings: tuple[str, ...], json_path: Path | None) -> None:
     """Time the full step on this machine: particle-steps/s, phases, PPE iterations, memory."""
     import json
     import os
@@ -422,11 +425,12 @@ def bench(sizes: str, threads: str | None, steps: int, warmup: int, case_name: s
         for size in size_list:
             with console.status(f"{size} particles, {n_threads} thread(s)"):
                 rows.append(_bench.bench_isolated(
-                    size, n_threads, steps=steps, warmup=warmup, case=case_name, source=source,
-                    overrides=overrides))
+                    size, n_threads, repeat=repeat, steps=steps, warmup=warmup,
+                    case=case_name, source=source, overrides=overrides))
             r = rows[-1]
+            median = f" (median {r['ms_per_step_median']:.2f})" if repeat > 1 else ""
             console.print(f"{r['particles']:>9} particles  {n_threads} thread(s)  "
-                          f"{r['ms_per_step']:8.2f} ms/step  "
+                          f"{r['ms_per_step']:8.2f} ms/step{median}  "
                           f"{r['particle_steps_per_second']:>11,.0f} particle-steps/s  "
                           f"PPE {r['ppe_iterations_mean']:.1f} it  {r['peak_rss_mb']:.0f} MB")
     click.echo(_bench.markdown_table(rows))
