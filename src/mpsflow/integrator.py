@@ -25,6 +25,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit, prange
 
 from . import operators
 from .kernels import QUADRATIC_SUPPORT, quadratic_alpha
@@ -168,6 +169,21 @@ class StepInfo:
     rebuilt: bool
 
 
+@njit(cache=True, parallel=True)
+def _predict(position, velocity, kind, viscous, gravity, viscosity, dt):
+    """Explicit step (section 8, step 2) in one pass: u* = u + dt (g + nu lap u) for fluid
+    particles, u* = u for the others, and r* = r + dt u* for all (new arrays)."""
+    n, d = position.shape
+    u_star = np.empty((n, d))
+    r_star = np.empty((n, d))
+    for i in prange(n):
+        for k in range(d):
+            acc = gravity[k] + viscosity * viscous[i, k] if kind[i] == FLUID else 0.0
+            u_star[i, k] = velocity[i, k] + dt * acc
+            r_star[i, k] = position[i, k] + dt * u_star[i, k]
+    return u_star, r_star
+
+
 def density_field(state_kind: np.ndarray, position: np.ndarray, pnd: np.ndarray,
                   nlist: NeighborList, scheme: Scheme) -> np.ndarray:
     """Density rho_i entering the SPH sums (section 15): summation, constant rho0 or rho0 n_i/n0."""
@@ -197,18 +213,16 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
     timer = timer or PhaseTimer()
     solver = solver or make_solver(scheme)
     kind = state.kind
-    fluid = kind == FLUID
     with timer.phase("neighbours"):
         rebuilt = nlist.update(state.position)
     with timer.phase("explicit"):
-        acc = np.zeros_like(state.velocity)
-        acc[fluid] = scheme.gravity
-        if scheme.viscosity > 0.0:
-            acc += scheme.viscosity * operators.mps_laplacian(
-                state.position, state.velocity, kind, *nlist.pairs(scheme.re_lap),
-                scheme.re_lap, scheme.n0_lap, scheme.lambda_lap)
-        velocity = state.velocity + dt * acc
-        position = state.position + dt * velocity
+        viscous = (operators.mps_laplacian(
+            state.position, state.velocity, kind, *nlist.pairs(scheme.re_lap),
+            scheme.re_lap, scheme.n0_lap, scheme.lambda_lap) if scheme.viscosity > 0.0
+            else np.zeros_like(state.velocity))
+        velocity, position = _predict(state.position, state.velocity, kind, viscous,
+                                      np.asarray(scheme.gravity, dtype=float),
+                                      scheme.viscosity, dt)
     with timer.phase("neighbours"):
         rebuilt = nlist.update(position) or rebuilt
     collisions = 0
