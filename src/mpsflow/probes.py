@@ -121,14 +121,15 @@ def _normal_coordinate(position, i, centre, normal):
     return z
 
 
-@njit(cache=True)
-def _tangential(position, i, centre, normal, z):
-    """Tangential offset t = r_i - c - z n of particle i."""
-    d = position.shape[1]
-    t = np.empty(d)
-    for k in range(d):
-        t[k] = position[i, k] - centre[k] - z * normal[k]
-    return t
+@njit(cache=True, inline="always")
+def _tangential(position, i, centre, normal, z, out, row):
+    """Write the tangential offset t = r_i - c - z n of particle i into ``out[row]``;
+    return |t|^2 (scalar loops: array expressions here cost seconds of compilation)."""
+    t2 = 0.0
+    for k in range(position.shape[1]):
+        out[row, k] = position[i, k] - centre[k] - z * normal[k]
+        t2 += out[row, k] * out[row, k]
+    return t2
 
 
 @njit(cache=True)
@@ -139,7 +140,7 @@ def _sensor(position, kind, fields, centre, normal, size, l0):
     half = 0.5 * size
     feet = np.empty(n, dtype=np.int64)
     weight = np.empty(n)
-    tang = np.empty((n, d))
+    tang = np.empty((n, d))  # rows 0..count-1: accepted feet; row count: the candidate
     count = 0
     for i in range(n):
         if kind[i] != WALL:
@@ -147,12 +148,11 @@ def _sensor(position, kind, fields, centre, normal, size, l0):
         z = _normal_coordinate(position, i, centre, normal)
         if not (-l0 < z < 0.0):
             continue
-        t = _tangential(position, i, centre, normal, z)
-        w = min(max((half - np.sqrt(np.sum(t * t))) / l0 + 0.5, 0.0), 1.0)
+        t2 = _tangential(position, i, centre, normal, z, tang, count)
+        w = min(max((half - np.sqrt(t2)) / l0 + 0.5, 0.0), 1.0)
         if w > WEIGHT_FLOOR:
             feet[count] = i
             weight[count] = w
-            tang[count] = t
             count += 1
     face = np.zeros((count, m))
     members = np.ones(count)
@@ -160,17 +160,20 @@ def _sensor(position, kind, fields, centre, normal, size, l0):
         for q in range(m):
             face[k, q] = fields[q, feet[k]]
     reach2 = 0.25 * l0 * l0 * (d - 1)
+    t = np.empty((1, d))
     for i in range(n):
         if kind[i] != FLUID:
             continue
         z = _normal_coordinate(position, i, centre, normal)
         if abs(z) >= l0:
             continue
-        t = _tangential(position, i, centre, normal, z)
+        _tangential(position, i, centre, normal, z, t, 0)
         nearest = -1
         nearest2 = reach2
         for k in range(count):
-            r2 = np.sum((t - tang[k]) ** 2)
+            r2 = 0.0
+            for c in range(d):
+                r2 += (t[0, c] - tang[k, c]) ** 2
             if r2 <= nearest2:
                 nearest2 = r2
                 nearest = k
