@@ -20,6 +20,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import platform
 import resource
+import statistics
 import time
 from typing import Any
 
@@ -103,12 +104,9 @@ def bench_isolated(size: int, threads: int, repeat: int = 1, **kwargs: Any) -> d
     for _ in range(repeat):
         with ctx.Pool(1) as pool:
             runs.append(pool.apply(_child, (threads, {"size": size, **kwargs})))
-    times = sorted(r["ms_per_step"] for r in runs)
     best = min(runs, key=lambda r: r["ms_per_step"])
     best["ms_per_step_runs"] = [r["ms_per_step"] for r in runs]
-    best["ms_per_step_median"] = float(times[len(times) // 2] if len(times) % 2
-                                       else 0.5 * (times[len(times) // 2 - 1]
-                                                   + times[len(times) // 2]))
+    best["ms_per_step_median"] = statistics.median(best["ms_per_step_runs"])
     return best
 
 
