@@ -89,6 +89,19 @@ def _bin_particles(position, lower, cell_size, shape):
     return cell_of, counts, cell_particles
 
 
+@njit(cache=True, inline="always")
+def _insertion_sort(a, lo, hi):
+    """Sort a[lo:hi] in place. A row is the concatenation of a few sorted cell lists, so
+    few elements move far; and numba's quicksort alone costs 2 s of compilation."""
+    for p in range(lo + 1, hi):
+        v = a[p]
+        q = p
+        while q > lo and a[q - 1] > v:
+            a[q] = a[q - 1]
+            q -= 1
+        a[q] = v
+
+
 @njit(cache=True, parallel=True)
 def _count_pairs(position, lower, cell_size, shape, offsets, cell_start, cell_particles, r2max):
     n, d = position.shape
@@ -156,8 +169,7 @@ def _fill_pairs(
                     indices[pos] = j
                     pos += 1
         # sort the row so that every operator visits neighbours in the same order
-        row = indices[indptr[i] : indptr[i + 1]]
-        row.sort()
+        _insertion_sort(indices, indptr[i], indptr[i + 1])
 
 
 @njit(cache=True, parallel=True)
