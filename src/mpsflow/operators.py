@@ -243,9 +243,9 @@ def mps_gradient(position, pressure, kind, indptr, indices, re, n0):
             if kind[j] == DUMMY:
                 continue
             r2 = squared_distance(position, i, j)
-            if r2 >= re * re:  # about half the list lies beyond r_e: skip its square roots
+            if r2 >= re * re or r2 == 0.0:  # w = 0; about half the list lies beyond r_e
                 continue
-            f = (pressure[j] - p_hat) * mps_weight(r2, re) / (r2 if r2 > 0.0 else 1.0)
+            f = (pressure[j] - p_hat) * mps_weight(r2, re) / r2
             for k in range(d):
                 out[i, k] += f * (position[j, k] - position[i, k])
         for k in range(d):
