@@ -31,22 +31,33 @@ def main() -> None:
     parser.add_argument("--blocks", type=int, default=5, help="timed blocks")
     parser.add_argument("--steps", type=int, default=20, help="steps per block")
     parser.add_argument("--source", default="ddaf")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="override, e.g. numerics.neighbor_skin=0.3")
+    parser.add_argument("--checkpoint", default=None,
+                        help="start from this checkpoint (e.g. a flowing state) instead of "
+                        "the initial state; --size, --source and --set are then ignored")
     args = parser.parse_args()
-    sim = Simulation(case_config("dam-break", {"particles.target_count": args.size,
-                                               "numerics.source": args.source}))
+    if args.checkpoint:
+        sim = Simulation.from_checkpoint(args.checkpoint)
+    else:
+        overrides = {"particles.target_count": args.size, "numerics.source": args.source}
+        overrides.update(item.split("=", 1) for item in args.overrides)
+        sim = Simulation(case_config("dam-break", overrides))
     for _ in range(args.warmup):
         sim.step()
     best: dict[str, float] = {}
+    rebuilds = 0
     for _ in range(args.blocks):
         sim.timer = PhaseTimer()
         start = time.perf_counter()
         for _ in range(args.steps):
-            sim.step()
+            rebuilds += sim.step().rebuilt
         wall = time.perf_counter() - start
         for name, seconds in {**sim.timer.seconds, "step": wall}.items():
             best[name] = min(best.get(name, float("inf")), 1e3 * seconds / args.steps)
     tree = Path(mpsflow.__file__).resolve().parents[1]
-    print(tree, " ".join(f"{k} {v:.2f}" for k, v in best.items()), flush=True)
+    print(tree, " ".join(args.overrides), " ".join(f"{k} {v:.2f}" for k, v in best.items()),
+          f"rebuilds {rebuilds}", flush=True)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial import distance
 
-from mpsflow.neighbors import NeighborList, find_pairs, morton_order
+from mpsflow.neighbors import NeighborList, filter_pairs_multi, find_pairs, morton_order
 
 
 def brute_force_csr(position: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
@@ -149,6 +149,27 @@ def test_find_pairs_property_brute_force(case):
     position, radius = case
     got = find_pairs(position, radius)
     assert_same_csr(got, brute_force_csr(position, radius))
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(point_sets(), st.lists(st.floats(0.01, 1.0), min_size=1, max_size=3))
+def test_filter_pairs_multi_property_brute_force(case, fractions):
+    # Property: filtering the list of the largest radius down to 1-3 shorter radii gives,
+    # for each, exactly the pairs of a brute-force search at that radius (rows sorted).
+    position, radius = case
+    full = find_pairs(position, radius)
+    radii = tuple(radius * f for f in fractions)
+    for got, r in zip(filter_pairs_multi(position, *full, radii), radii, strict=True):
+        assert_same_csr(got, brute_force_csr(position, r))
+
+
+def test_filter_pairs_multi_rejects_too_many_radii():
+    position = _points()
+    full = find_pairs(position, 0.2)
+    with pytest.raises(ValueError, match="1 to 3 radii"):
+        filter_pairs_multi(position, *full, (0.1, 0.1, 0.1, 0.1))
+    with pytest.raises(ValueError, match="1 to 3 radii"):
+        filter_pairs_multi(position, *full, ())
 
 
 @given(point_sets(), st.floats(0.01, 1.0))

@@ -1,12 +1,13 @@
 """The semi-implicit MPS time step (equations.md section 8).
 
 One call of :func:`advance` moves a :class:`~mpsflow.particles.ParticleState`
-from t^n to t^{n+1}:
+1. neighbour list (rebuilt only when particles moved more than skin/2);
 
 1. neighbour list (rebuilt only when particles moved more than skin/2);
 2. explicit step: u* = u^n + dt (g + nu lap u^n), r* = r^n + dt u* (fluid);
 3. collision model on fluid-fluid and fluid-wall pairs (optional);
-4. particle number density n* at r* and free-surface flags n* < beta n0;
+4. the pairs within the kernel's reach and within r_e at r*, filtered from the
+   neighbour list; particle number density n* and free-surface flags n* < beta n0;
 5. density rho* (summation, constant or PND-based) and the source term;
 6. PPE assembly and solve, warm-started from p^n, then p < 0 clipped to 0;
 7. pressure-gradient correction u^{n+1} = u* - dt/rho0 grad p,
@@ -29,7 +30,7 @@ from numba import njit, prange
 
 from . import operators
 from .kernels import QUADRATIC_SUPPORT, quadratic_alpha
-from .neighbors import NeighborList
+from .neighbors import NeighborList, filter_pairs, filter_pairs_multi
 from .particles import DUMMY, FLUID, ParticleState, fluid_outside_box
 from .pressure import SOURCE_TERMS, PPESolver, SourceContext, assemble_ppe
 
@@ -184,11 +185,33 @@ def _predict(position, velocity, kind, viscous, gravity, viscosity, dt):
     return u_star, r_star
 
 
+def step_pairs(position: np.ndarray, nlist: NeighborList, scheme: Scheme
+               ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """The pairs closer than the kernel's reach 2h and closer than the PND's r_e at
+    ``position``, filtered from the Verlet list for this step.
+
+    The Verlet list holds every pair within reach + skin; once the particles are out of
+    their initial lattice a third of that list lies beyond the reach, at unpredictable
+    places, and every operator loop paid for a mispredicted cut-off test there
+    (measured in a flowing dam break). Exact lists cost one filtering pass per step.
+    """
+    kernel_reach = QUADRATIC_SUPPORT * scheme.h
+    source = nlist.pairs(max(kernel_reach, scheme.re_pnd))
+    if kernel_reach == scheme.re_pnd:
+        pairs = filter_pairs(position, *source, kernel_reach)
+        return pairs, pairs
+    kernel_pairs, pnd_pairs = filter_pairs_multi(position, *source, (kernel_reach, scheme.re_pnd))
+    return kernel_pairs, pnd_pairs
+
+
 def density_field(state_kind: np.ndarray, position: np.ndarray, pnd: np.ndarray,
-                  nlist: NeighborList, scheme: Scheme) -> np.ndarray:
-    """Density rho_i entering the SPH sums (section 15): summation, constant rho0 or rho0 n_i/n0."""
+                  kernel_pairs: tuple[np.ndarray, np.ndarray], scheme: Scheme) -> np.ndarray:
+    """Density rho_i entering the SPH sums (section 15): summation, constant rho0 or rho0 n_i/n0.
+
+    ``kernel_pairs`` holds (at least) every pair within the kernel's reach 2h.
+    """
     if scheme.density_model == "summation":
-        indptr, indices = nlist.pairs(QUADRATIC_SUPPORT * scheme.h)
+        indptr, indices = kernel_pairs
         rho = operators.sph_density(position, state_kind, indptr, indices,
                                     scheme.h, scheme.alpha, scheme.mass)
     elif scheme.density_model == "pnd":
@@ -233,19 +256,21 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
                 scheme.collision_distance, scheme.restitution, dt))
     with timer.phase("neighbours"):
         rebuilt = nlist.update(position) or rebuilt
-    indptr, indices = nlist.pairs(scheme.near_radius)
+        kernel_pairs, pnd_pairs = step_pairs(position, nlist, scheme)
     with timer.phase("pnd_surface"):
-        n_star = operators.pnd(position, kind, indptr, indices, scheme.re_pnd)
+        n_star = operators.pnd(position, kind, *pnd_pairs, scheme.re_pnd)
         surface = (kind != DUMMY) & (n_star < scheme.beta * scheme.n0)
     with timer.phase("source"):
-        rho = density_field(kind, position, n_star, nlist, scheme)
-        ctx = SourceContext(position, velocity, kind, rho, n_star, indptr, indices, dt,
+        rho = density_field(kind, position, n_star, kernel_pairs, scheme)
+        ctx = SourceContext(position, velocity, kind, rho, n_star, *kernel_pairs, dt,
                             scheme.n0, scheme.h, scheme.alpha, scheme.mass, scheme.relaxation)
         div = SOURCE_TERMS[scheme.source].divergence(ctx)
         rhs = -(scheme.rho0 / dt) * div
     with timer.phase("assembly"):
         system = assemble_ppe(
-            position, kind, surface, *nlist.pairs(scheme.ppe_radius), laplacian=scheme.laplacian,
+            position, kind, surface,
+            *(kernel_pairs if scheme.laplacian == "sph" else nlist.pairs(scheme.re_lap)),
+            laplacian=scheme.laplacian,
             h=scheme.h, alpha=scheme.alpha, eta=scheme.eta, volume=scheme.volume,
             re_lap=scheme.re_lap, n0_lap=scheme.n0_lap, lambda_lap=scheme.lambda_lap,
             compressibility_diagonal=scheme.compressibility * scheme.rho0 / dt**2,
@@ -261,10 +286,10 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
             np.maximum(pressure, 0.0, out=pressure)
     with timer.phase("correction"):
         if scheme.gradient == "mps":
-            grad = operators.mps_gradient(position, pressure, kind, indptr, indices,
+            grad = operators.mps_gradient(position, pressure, kind, *pnd_pairs,
                                           scheme.re_pnd, scheme.n0)
         else:
-            grad = operators.sph_gradient(position, pressure, kind, rho, indptr, indices,
+            grad = operators.sph_gradient(position, pressure, kind, rho, *kernel_pairs,
                                           scheme.h, scheme.alpha, scheme.mass,
                                           operators.GRADIENT_SYMMETRIC)
         velocity -= (dt / scheme.rho0) * grad
