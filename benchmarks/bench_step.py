@@ -9,6 +9,11 @@ fresh process (see :mod:`mpsflow.bench`), the same code as ``mpsflow bench``.
     python benchmarks/bench_step.py --sizes 10000 30000 100000 300000 1000000 --threads 1 2
     python benchmarks/bench_step.py --sizes 20000 --preconditioner jacobi --json out.json
     python benchmarks/bench_step.py --sizes 20000 --threads 1 2 --repeat 3    # best and median
+    python benchmarks/bench_step.py --checkpoint results/dam-break/checkpoint.npz  # flowing
+
+A run from rest flatters the step (the first steps of a dam break are a lattice at
+rest); ``--checkpoint`` continues a saved run instead, e.g. the checkpoint of
+``mpsflow run dam-break --set particles.target_count=20000 --set time.end_time=0.2``.
 """
 
 from __future__ import annotations
@@ -35,7 +40,12 @@ def main() -> None:
     parser.add_argument("--rtol", type=float, default=1e-8)
     parser.add_argument("--json", dest="json_path", default=None, help="write results as JSON")
     parser.add_argument("--plot", default=None, help="write the log-log scaling plot (PNG)")
+    parser.add_argument("--checkpoint", default=None,
+                        help="continue this checkpoint instead of starting from rest (--sizes, "
+                        "--source and the solver options are then the checkpoint's)")
     args = parser.parse_args()
+    if args.checkpoint:
+        args.sizes = [0]
     overrides = {"solver.preconditioner": args.preconditioner, "solver.rtol": args.rtol,
                  "numerics.sort_interval": args.sort_interval}
     print(f"dam break, {args.source}, {args.preconditioner}, rtol {args.rtol:g}; "
@@ -45,7 +55,7 @@ def main() -> None:
         for size in args.sizes:
             rows.append(bench.bench_isolated(size, threads, repeat=args.repeat, steps=args.steps,
                                              warmup=args.warmup, source=args.source,
-                                             overrides=overrides))
+                                             overrides=overrides, checkpoint=args.checkpoint))
             r = rows[-1]
             runs = ", ".join(f"{t:.2f}" for t in r["ms_per_step_runs"])
             print(f"{r['particles']:>9} particles, {threads} thread(s): {r['ms_per_step']:.2f} "

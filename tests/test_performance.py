@@ -102,6 +102,37 @@ def test_bench_command_reports_throughput_and_phases(tmp_path: Path) -> None:
     assert bad.exit_code == 2 and "allowed" in bad.output
 
 
+def test_bench_continues_a_checkpoint(tmp_path: Path) -> None:
+    # --checkpoint times steps that continue a saved run (its particles, time and
+    # configuration), not the case's initial state; a file that is no checkpoint fails
+    # in one line
+    from click.testing import CliRunner
+
+    from mpsflow.cases import case_config
+    from mpsflow.cli import main
+    from mpsflow.simulation import Simulation
+
+    sim = Simulation(case_config("dam-break", {"particles.target_count": 300,
+                                               "numerics.source": "bdaf"}))
+    for _ in range(4):
+        sim.step()
+    saved = tmp_path / "checkpoint.npz"
+    sim.save_checkpoint(saved)
+    out = tmp_path / "bench.json"
+    result = CliRunner().invoke(main, ["bench", "--checkpoint", str(saved), "--threads", "1",
+                                       "--steps", "2", "--warmup", "1", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    row = json.loads(out.read_text())["rows"][0]
+    assert row["particles"] == sim.state.n and row["source"] == "bdaf"
+    assert row["start_time"] > sim.time  # after the checkpoint's time and the warm-up step
+    assert row["checkpoint"] == str(saved)
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a checkpoint")
+    bad = CliRunner().invoke(main, ["bench", "--checkpoint", str(junk)])
+    assert bad.exit_code != 0 and "not a readable checkpoint" in bad.output
+    assert "Traceback" not in bad.output
+
+
 def test_cpu_time_study_writes_table_and_does_not_repeat(tmp_path: Path) -> None:
     from mpsflow.io import read_csv
     from mpsflow.studies import run_study

@@ -7,7 +7,11 @@ start), then times ``steps`` steps and reports, per step: wall time, CPU time of
 the process, particle-steps per second (all particles, walls and dummies
 included, as the reference codes count), the time of each phase of
 :data:`~mpsflow.integrator.PHASES`, the mean PPE iterations, and the peak
-resident memory of the process.
+resident memory of the process. With ``checkpoint`` the timed steps start from
+a saved state instead of the case's initial one: the first steps of a dam break
+start from a lattice at rest, which flatters every neighbour loop (the cut-off
+tests of a lattice are perfectly predictable, and the PPE needs few iterations);
+a checkpoint of the flowing phase measures what a run actually costs.
 
 :func:`bench_isolated` runs one :func:`bench_step` in a fresh process, so that
 the thread count is set before any parallel code runs and the peak memory
@@ -35,11 +39,14 @@ def _peak_rss_mb() -> float:
 
 
 def bench_step(size: int, steps: int = 40, warmup: int = 5, case: str = "dam-break",
-               source: str = "ddaf", overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+               source: str = "ddaf", overrides: dict[str, Any] | None = None,
+               checkpoint: str | None = None) -> dict[str, Any]:
     """Time ``steps`` steps of ``case`` at about ``size`` particles after ``warmup`` steps.
 
     ``overrides`` are dotted configuration keys (e.g. ``{"solver.preconditioner":
-    "jacobi"}``). Times are per step, in milliseconds.
+    "jacobi"}``). With ``checkpoint`` (a checkpoint file of ``mpsflow run``) the run
+    continues from that state with its own configuration; ``size``, ``case``,
+    ``source`` and ``overrides`` are then not used. Times are per step, in milliseconds.
     """
     import numba
 
@@ -47,11 +54,16 @@ def bench_step(size: int, steps: int = 40, warmup: int = 5, case: str = "dam-bre
     from .simulation import Simulation
 
     baseline = _peak_rss_mb()
-    settings = {"particles.target_count": size, "numerics.source": source}
-    settings.update(overrides or {})
-    sim = Simulation(case_config(case, settings))
+    if checkpoint is not None:
+        sim = Simulation.from_checkpoint(checkpoint)
+        case, source = sim.config.name, sim.config.numerics.source
+    else:
+        settings = {"particles.target_count": size, "numerics.source": source}
+        settings.update(overrides or {})
+        sim = Simulation(case_config(case, settings))
     for _ in range(warmup):
         sim.step()
+    start_time = sim.time
     sim.timer = PhaseTimer()
     iterations = 0
     wall0, cpu0 = time.perf_counter(), time.process_time()
@@ -70,6 +82,8 @@ def bench_step(size: int, steps: int = 40, warmup: int = 5, case: str = "dam-bre
         "preconditioner": sim.config.solver.preconditioner,
         "rtol": sim.config.solver.rtol,
         "steps": steps,
+        "start_time": start_time,
+        "checkpoint": checkpoint,
         "ms_per_step": 1e3 * wall / steps,
         "cpu_ms_per_step": 1e3 * cpu / steps,
         "particle_steps_per_second": sim.state.n * steps / wall,
@@ -124,7 +138,7 @@ def machine() -> str:
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     """Benchmark rows as a Markdown table (phase columns in ms per step, those of the
     fastest run when a row was repeated)."""
-    head = ["particles", "threads", "source", "ms/step", "particle-steps/s", "PPE it",
+    head = ["particles", "threads", "source", "from t (s)", "ms/step", "particle-steps/s", "PPE it",
             *PHASES, "other", "peak RSS MB"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -132,7 +146,8 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
         step = f"{r['ms_per_step']:.2f}"
         if len(runs) > 1:
             step += f" (best of {len(runs)}; median {r['ms_per_step_median']:.2f})"
-        cells = [f"{r['particles']}", f"{r['threads']}", r["source"], step,
+        cells = [f"{r['particles']}", f"{r['threads']}", r["source"], f"{r['start_time']:.3f}",
+                 step,
                  f"{r['particle_steps_per_second']:,.0f}", f"{r['ppe_iterations_mean']:.1f}",
                  *(f"{r['phase_ms_per_step'][p]:.2f}" for p in PHASES),
                  f"{r['other_ms_per_step']:.2f}", f"{r['peak_rss_mb']:.0f}"]

@@ -393,11 +393,19 @@ def study(name: str | None, out_dir: Path | None, reduced: bool, workers: int | 
 @click.option("--source", default="ddaf", show_default=True, help="PPE source term")
 @click.option("--set", "settings", multiple=True, metavar="KEY=VALUE",
               help="configuration override, e.g. solver.preconditioner=jacobi")
+@click.option("--checkpoint", type=click.Path(path_type=Path, exists=True, dir_okay=False),
+              default=None, help="continue this checkpoint (a flowing state) instead of "
+              "starting the case from rest; --sizes, --case, --source and --set are not used")
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None,
               help="also write the results as JSON")
 def bench(sizes: str, threads: str | None, steps: int, warmup: int, repeat: int, case_name: str,
-          source: str, settings: tuple[str, ...], json_path: Path | None) -> None:
-    """Time the full step on this machine: particle-steps/s, phases, PPE iterations, memory."""
+          source: str, settings: tuple[str, ...], json_path: Path | None,
+          checkpoint: Path | None) -> None:
+    """Time the full step on this machine: particle-steps/s, phases, PPE iterations, memory.
+
+    With --checkpoint the steps continue a saved run (e.g. the checkpoint.npz of a
+    dam break stopped in its flowing phase) instead of starting from rest.
+    """
     import json
     import os
 
@@ -419,14 +427,26 @@ def bench(sizes: str, threads: str | None, steps: int, warmup: int, repeat: int,
         case_config(case_name, overrides)
     except ConfigError as exc:
         _fail(str(exc))
+    if checkpoint is not None:
+        from . import checkpoint as _checkpoint
+        from .io import read_checkpoint
+
+        try:
+            stored = _checkpoint.checkpoint_config(read_checkpoint(checkpoint))
+        except (OSError, ValueError, KeyError) as exc:
+            _fail(f"--checkpoint {str(checkpoint)!r}: not a readable checkpoint ({exc})")
+        case_name, source = stored.get("name", case_name), stored["numerics"]["source"]
+        size_list = [0]  # the checkpoint's own particles
     console.print(f"mpsflow {__version__} bench: {case_name}, {source}; {_bench.machine()}")
     rows = []
     for n_threads in thread_list:
         for size in size_list:
-            with console.status(f"{size} particles, {n_threads} thread(s)"):
+            label = str(checkpoint) if checkpoint is not None else f"{size} particles"
+            with console.status(f"{label}, {n_threads} thread(s)"):
                 rows.append(_bench.bench_isolated(
                     size, n_threads, repeat=repeat, steps=steps, warmup=warmup,
-                    case=case_name, source=source, overrides=overrides))
+                    case=case_name, source=source, overrides=overrides,
+                    checkpoint=None if checkpoint is None else str(checkpoint)))
             r = rows[-1]
             median = f" (median {r['ms_per_step_median']:.2f})" if repeat > 1 else ""
             console.print(f"{r['particles']:>9} particles  {n_threads} thread(s)  "
