@@ -92,7 +92,8 @@ def _bin_particles(position, lower, cell_size, shape):
 @njit(cache=True, inline="always")
 def _insertion_sort(a, lo, hi):
     """Sort a[lo:hi] in place. A row is the concatenation of a few sorted cell lists, so
-    few elements move far; and numba's quicksort alone costs 2 s of compilation."""
+    few elements move far; and numba's quicksort alone costs 2 s of compilation (a
+    Shell sort was measured slower on these rows)."""
     for p in range(lo + 1, hi):
         v = a[p]
         q = p
@@ -102,36 +103,38 @@ def _insertion_sort(a, lo, hi):
         a[q] = v
 
 
+@njit(cache=True, inline="always")
+def _neighbour_cell(position, i, lower, cell_size, shape, offsets, o):
+    """Index of the cell at ``offsets[o]`` from particle i's cell, or -1 off the grid
+    (particles outside the grid belong to its boundary cells)."""
+    c = 0
+    stride = 1
+    for k in range(position.shape[1]):
+        ck = min(max(int((position[i, k] - lower[k]) / cell_size), 0), shape[k] - 1)
+        ck += offsets[o, k]
+        if ck < 0 or ck >= shape[k]:
+            return -1
+        c += ck * stride
+        stride *= shape[k]
+    return c
+
+
 @njit(cache=True, parallel=True)
 def _count_pairs(position, lower, cell_size, shape, offsets, cell_start, cell_particles, r2max):
-    n, d = position.shape
+    """Pairs per particle within sqrt(r2max), counted by compares, not jumps (about a
+    third of the candidates of the 3^d cells are inside, at unpredictable places once
+    the particles are disordered)."""
+    n = position.shape[0]
     counts = np.zeros(n, dtype=np.int64)
     for i in prange(n):
-        ci = np.empty(d, dtype=np.int64)
-        for k in range(d):
-            ck = int((position[i, k] - lower[k]) / cell_size)
-            ci[k] = min(max(ck, 0), shape[k] - 1)
         count = 0
         for o in range(offsets.shape[0]):
-            c = 0
-            stride = 1
-            inside = True
-            for k in range(d):
-                ck = ci[k] + offsets[o, k]
-                if ck < 0 or ck >= shape[k]:
-                    inside = False
-                    break
-                c += ck * stride
-                stride *= shape[k]
-            if not inside:
+            c = _neighbour_cell(position, i, lower, cell_size, shape, offsets, o)
+            if c < 0:
                 continue
             for s in range(cell_start[c], cell_start[c + 1]):
                 j = cell_particles[s]
-                if j == i:
-                    continue
-                r2 = squared_distance(position, i, j)
-                if r2 < r2max:
-                    count += 1
+                count += (squared_distance(position, i, j) < r2max) and j != i
         counts[i] = count
     return counts
 
@@ -140,34 +143,22 @@ def _count_pairs(position, lower, cell_size, shape, offsets, cell_start, cell_pa
 def _fill_pairs(
     position, lower, cell_size, shape, offsets, cell_start, cell_particles, r2max, indptr, indices
 ):
-    n, d = position.shape
+    """Write each particle's pairs to its row, then sort the row. Every candidate is
+    written at the row's cursor, which advances only for a pair (no jump); a full row
+    takes no more writes."""
+    n = position.shape[0]
     for i in prange(n):
-        ci = np.empty(d, dtype=np.int64)
-        for k in range(d):
-            ck = int((position[i, k] - lower[k]) / cell_size)
-            ci[k] = min(max(ck, 0), shape[k] - 1)
         pos = indptr[i]
+        end = indptr[i + 1]
         for o in range(offsets.shape[0]):
-            c = 0
-            stride = 1
-            inside = True
-            for k in range(d):
-                ck = ci[k] + offsets[o, k]
-                if ck < 0 or ck >= shape[k]:
-                    inside = False
-                    break
-                c += ck * stride
-                stride *= shape[k]
-            if not inside:
+            c = _neighbour_cell(position, i, lower, cell_size, shape, offsets, o)
+            if c < 0:
                 continue
             for s in range(cell_start[c], cell_start[c + 1]):
                 j = cell_particles[s]
-                if j == i:
-                    continue
-                r2 = squared_distance(position, i, j)
-                if r2 < r2max:
+                if pos < end:
                     indices[pos] = j
-                    pos += 1
+                    pos += (squared_distance(position, i, j) < r2max) and j != i
         # sort the row so that every operator visits neighbours in the same order
         _insertion_sort(indices, indptr[i], indptr[i + 1])
 
