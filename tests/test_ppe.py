@@ -494,6 +494,36 @@ def test_surface_rows_are_decoupled_dirichlet_rows(laplacian):
     assert np.all(x_full[~inner] == 0.0)
 
 
+def test_ppe_solver_rebuilds_when_extra_iterations_add_up_to_a_build(monkeypatch):
+    # The hierarchy is rebuilt once the iterations beyond the first solve's, summed since
+    # the build, reach rebuild_extra (here 5), and the sum restarts with each build;
+    # solve_ppe and the build are replaced by stand-ins that return scripted counts.
+    import mpsflow.pressure.solvers as solvers
+
+    script = iter([8, 9, 10, 10, 8, 8, 9, 9, 9, 9, 9, 7])
+    builds_at = []
+
+    def fake_solve(matrix, rhs, x0=None, **_):
+        return solvers.SolveResult(np.zeros(rhs.shape[0]), next(script), 0.0, True)
+
+    def fake_build(matrix):
+        builds_at.append(len(calls))
+        return object()
+
+    monkeypatch.setattr(solvers, "solve_ppe", fake_solve)
+    monkeypatch.setattr(solvers, "build_hierarchy", fake_build)
+    solver = PPESolver("cg", "amg", rebuild_extra=5, rebuild_growth=10.0)
+    matrix = sp.identity(4, format="csr")
+    calls: list[int] = []
+    for _ in range(12):
+        calls.append(1)
+        solver.solve(matrix, np.ones(4))
+    # build 1 at solve 1 (baseline 8): extra 1, 3, 5 -> rebuilt before solve 5;
+    # build 2 at solve 5 (baseline 8): extra 0, 1, 2, 3, 4, 5 -> rebuilt before solve 12
+    assert builds_at == [1, 5, 12]
+    assert list(solver.state()["age"]) == [1, 7, 3, 0]  # solve 12: age 1, baseline 7, 3 builds
+
+
 def test_ppe_solver_reuses_amg_hierarchy_and_restores_it(lattice_ppe):
     # PPESolver keeps one AMG hierarchy over a sequence of slowly changing matrices
     # (each solve still meets rtol), rebuilds it when the size changes or after

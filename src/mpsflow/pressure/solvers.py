@@ -13,9 +13,15 @@ little from one step to the next. :class:`PPESolver` therefore keeps the
 hierarchy of an earlier step as the preconditioner of later ones (any SPD
 preconditioner keeps CG exact; a stale one only costs iterations) and rebuilds
 it when the system size changes, when the iteration count has grown past
-``rebuild_growth`` times its value right after the last build, or after
-``reuse_steps`` steps. The matrix the hierarchy was built from is part of the
-solver's state, so a run resumed from a checkpoint rebuilds the same hierarchy.
+``rebuild_growth`` times its value right after the last build, when the
+iterations spent beyond that value, summed over the steps since the build,
+reach ``rebuild_extra`` (about what a build costs, counted in CG iterations:
+waiting longer pays more in iterations than a build costs; measured in the
+flowing dam break at 20k particles, where a fresh hierarchy needs 8.5 iterations
+and one 100 steps old 11), or after ``reuse_steps`` steps. The rule counts
+iterations, not seconds, so a run is reproducible. The matrix the hierarchy was
+built from is part of the solver's state, so a run resumed from a checkpoint
+rebuilds the same hierarchy.
 """
 
 from __future__ import annotations
@@ -131,7 +137,7 @@ class PPESolver:
 
     def __init__(self, method: str = "cg", preconditioner: str = "jacobi", rtol: float = 1e-8,
                  max_iterations: int = 2000, reuse_steps: int = 100,
-                 rebuild_growth: float = 2.0) -> None:
+                 rebuild_growth: float = 2.0, rebuild_extra: int = 25) -> None:
         if preconditioner not in PRECONDITIONERS:
             raise ValueError(f"unknown preconditioner {preconditioner!r}; "
                              f"allowed: {', '.join(PRECONDITIONERS)}")
@@ -141,12 +147,14 @@ class PPESolver:
         self.max_iterations = max_iterations
         self.reuse_steps = reuse_steps
         self.rebuild_growth = rebuild_growth
+        self.rebuild_extra = rebuild_extra
         #: Hierarchies built so far (a diagnostic).
         self.builds = 0
         self._matrix: sp.csr_matrix | None = None  # what the hierarchy was built from
         self._hierarchy: Hierarchy | None = None
         self._age = 0
         self._baseline = 0  # iterations of the first solve with the current hierarchy
+        self._extra = 0  # iterations beyond the baseline, summed since the build
 
     def reset(self) -> None:
         """Forget the hierarchy (the unknowns were renumbered); the next solve builds one."""
@@ -161,6 +169,7 @@ class PPESolver:
         self._hierarchy = build_hierarchy(matrix)
         self._age = 0
         self._baseline = 0
+        self._extra = 0
         self.builds += 1
 
     def solve(self, matrix: sp.csr_matrix, rhs: np.ndarray, x0: np.ndarray | None = None
@@ -177,9 +186,12 @@ class PPESolver:
         self._age += 1
         if self._age == 1:
             self._baseline = result.iterations
-        elif (not result.converged
-              or result.iterations > self.rebuild_growth * max(self._baseline, 1)):
-            self._hierarchy = None  # rebuild before the next solve
+        else:
+            self._extra += max(0, result.iterations - self._baseline)
+            if (not result.converged
+                    or result.iterations > self.rebuild_growth * max(self._baseline, 1)
+                    or self._extra >= self.rebuild_extra):
+                self._hierarchy = None  # rebuild before the next solve
         return result
 
     def state(self) -> dict[str, np.ndarray]:
@@ -189,7 +201,7 @@ class PPESolver:
         m = self._matrix
         return {"data": m.data, "indices": m.indices, "indptr": m.indptr,
                 "shape": np.asarray(m.shape),
-                "age": np.asarray([self._age, self._baseline, self.builds])}
+                "age": np.asarray([self._age, self._baseline, self.builds, self._extra])}
 
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         """Restore what :meth:`state` returned (an empty dict: build on the next solve)."""
@@ -201,4 +213,6 @@ class PPESolver:
                                 np.asarray(state["indices"]), np.asarray(state["indptr"])),
                                shape=shape)
         self._build(matrix)
-        self._age, self._baseline, self.builds = (int(v) for v in state["age"])
+        age = [int(v) for v in state["age"]]
+        self._age, self._baseline, self.builds = age[:3]
+        self._extra = age[3] if len(age) > 3 else 0  # checkpoints before rebuild_extra
