@@ -324,4 +324,7 @@ def collision(position, velocity, kind, indptr, indices, distance, restitution, 
         for k in range(d):
             velocity[i, k] += du[i, k]
             position[i, k] += du[i, k] * dt
-    return hits.sum()
+    total = 0
+    for i in range(n):  # a loop, not hits.sum(): numba's sum would be compiled too
+        total += hits[i]
+    return total

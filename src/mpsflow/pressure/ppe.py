@@ -120,13 +120,18 @@ def _floating_rows(row_ptr, cols, grounded):
     """Rows not connected through the matrix graph to any ``grounded`` row.
 
     A breadth-first search from every grounded row at once: O(nnz), serial
-    (the visiting order does not change the answer).
+    (the visiting order does not change the answer). Scalar loops only: numpy
+    helpers called here would each be compiled on a cold start.
     """
     m = grounded.shape[0]
     reached = grounded.copy()
-    queue = np.flatnonzero(grounded)
-    queue = np.concatenate((queue, np.empty(m - queue.shape[0], dtype=queue.dtype)))
-    head, tail = 0, int(np.count_nonzero(grounded))
+    queue = np.empty(m, dtype=np.int64)
+    tail = 0
+    for r in range(m):
+        if grounded[r]:
+            queue[tail] = r
+            tail += 1
+    head = 0
     while head < tail:
         r = queue[head]
         head += 1
@@ -136,7 +141,10 @@ def _floating_rows(row_ptr, cols, grounded):
                 reached[c] = True
                 queue[tail] = c
                 tail += 1
-    return ~reached
+    floating = np.empty(m, dtype=np.bool_)
+    for r in range(m):
+        floating[r] = not reached[r]
+    return floating
 
 
 @dataclass
