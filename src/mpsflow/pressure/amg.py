@@ -156,12 +156,10 @@ def _dot(a: np.ndarray, b: np.ndarray) -> float:
 _SET, _ADD, _RESIDUAL = 0, 1, 2
 
 
-@numba.njit(parallel=True, cache=True)
-def _spmv(ptr, idx, val, row0, x, b, out, mode):  # noqa: ANN001, ANN202
-    """out = M x, out += M x or out = b - M x (``mode``) for the stacked CSR matrix M
-    whose row pointers start at ptr[row0]."""
-    n = out.shape[0]
-    for i in prange(n):
+@numba.njit(cache=True, inline="always")
+def _spmv_rows(ptr, idx, val, row0, x, b, out, mode, lo, hi):  # noqa: ANN001, ANN202
+    """Rows lo..hi-1 of :func:`_spmv` (the serial core it and the coarse cycle share)."""
+    for i in range(lo, hi):
         s = 0.0
         for k in range(ptr[row0 + i], ptr[row0 + i + 1]):
             s += val[k] * x[idx[k]]
@@ -171,6 +169,15 @@ def _spmv(ptr, idx, val, row0, x, b, out, mode):  # noqa: ANN001, ANN202
             out[i] += s
         else:
             out[i] = b[i] - s
+
+
+@numba.njit(parallel=True, cache=True)
+def _spmv(ptr, idx, val, row0, x, b, out, mode):  # noqa: ANN001, ANN202
+    """out = M x, out += M x or out = b - M x (``mode``) for the stacked CSR matrix M
+    whose row pointers start at ptr[row0]; rows shared out in blocks of ``BLOCK``."""
+    n = out.shape[0]
+    for blk in prange((n + BLOCK - 1) // BLOCK):
+        _spmv_rows(ptr, idx, val, row0, x, b, out, mode, blk * BLOCK, min(n, (blk + 1) * BLOCK))
 
 
 @numba.njit(parallel=True, cache=True)
@@ -193,6 +200,17 @@ def diagonal_of(ptr, idx, val, row0, n):  # noqa: ANN001, ANN201
     return diag, inv_diag
 
 
+@numba.njit(cache=True, inline="always")
+def _backward_block(ptr, idx, val, row0, inv_diag, b, x, x_old, lo, hi):  # noqa: ANN001, ANN202
+    """The block lo..hi-1 of :func:`_backward_sweep`."""
+    for i in range(hi - 1, lo - 1, -1):
+        s = b[i]
+        for k in range(ptr[row0 + i], ptr[row0 + i + 1]):
+            j = idx[k]
+            s -= val[k] * (x[j] if lo <= j < hi else x_old[j])
+        x[i] += s * inv_diag[i]
+
+
 @numba.njit(parallel=True, cache=True)
 def _backward_sweep(ptr, idx, val, row0, inv_diag, b, x, x_old):  # noqa: ANN001, ANN202
     """One backward hybrid Gauss-Seidel sweep on A x = b: Gauss-Seidel inside fixed row
@@ -206,16 +224,20 @@ def _backward_sweep(ptr, idx, val, row0, inv_diag, b, x, x_old):  # noqa: ANN001
     n = b.shape[0]
     for i in prange(n):
         x_old[i] = x[i]
-    nblocks = (n + BLOCK - 1) // BLOCK
-    for blk in prange(nblocks):
-        lo = blk * BLOCK
-        hi = min(n, lo + BLOCK)
-        for i in range(hi - 1, lo - 1, -1):
-            s = b[i]
-            for k in range(ptr[row0 + i], ptr[row0 + i + 1]):
-                j = idx[k]
-                s -= val[k] * (x[j] if lo <= j < hi else x_old[j])
-            x[i] += s * inv_diag[i]
+    for blk in prange((n + BLOCK - 1) // BLOCK):
+        _backward_block(ptr, idx, val, row0, inv_diag, b, x, x_old, blk * BLOCK,
+                        min(n, (blk + 1) * BLOCK))
+
+
+@numba.njit(cache=True, inline="always")
+def _forward_block(ptr, idx, val, row0, diag, inv_diag, b, x, lo, hi):  # noqa: ANN001, ANN202
+    """The block lo..hi-1 of :func:`_forward_sweep_from_zero`."""
+    for i in range(lo, hi):
+        s = b[i]
+        for k in range(ptr[row0 + i], diag[i]):
+            j = idx[k]
+            s -= val[k] * (x[j] if j >= lo else 0.0)
+        x[i] = s * inv_diag[i]
 
 
 @numba.njit(parallel=True, cache=True)
@@ -229,16 +251,52 @@ def _forward_sweep_from_zero(ptr, idx, val, row0, diag, inv_diag, b, x):  # noqa
     general sweep, with the same result (the terms skipped are products with zeros).
     """
     n = b.shape[0]
-    nblocks = (n + BLOCK - 1) // BLOCK
-    for blk in prange(nblocks):
-        lo = blk * BLOCK
-        hi = min(n, lo + BLOCK)
-        for i in range(lo, hi):
-            s = b[i]
-            for k in range(ptr[row0 + i], diag[i]):
-                j = idx[k]
-                s -= val[k] * (x[j] if j >= lo else 0.0)
-            x[i] = s * inv_diag[i]
+    for blk in prange((n + BLOCK - 1) // BLOCK):
+        _forward_block(ptr, idx, val, row0, diag, inv_diag, b, x, blk * BLOCK,
+                       min(n, (blk + 1) * BLOCK))
+
+
+@numba.njit(cache=True)
+def _coarse_cycle(a_ptr, a_idx, a_val, a_row, a_diag, a_inv_diag, p_ptr, p_idx, p_val,  # noqa: ANN001, ANN201
+                  p_row, r_ptr, r_idx, r_val, r_row, sizes, offset, coarse_inverse, xs, bs, rs,
+                  scratch):
+    """Levels 1 .. L-1 of the V-cycle in one serial call: from level 1's right-hand side
+    in ``bs`` to its correction in ``xs`` (stacked vectors; the hierarchy's arrays).
+
+    The same block sweeps and products as the fine level (the shared row cores), run in
+    order: the coarse levels are small (a quarter of the rows and less), and as separate
+    parallel kernels called from Python they cost more in call and thread start-up
+    overhead (some 20 calls of 10-20 microseconds per cycle) than their work.
+    """
+    levels = sizes.shape[0]
+    base = sizes[0]  # a_diag / a_inv_diag start with level 1
+    for lev in range(1, levels - 1):
+        o, n = offset[lev], sizes[lev]
+        row0, d0 = a_row[lev - 1], o - base
+        b, x, r = bs[o:o + n], xs[o:o + n], rs[o:o + n]
+        for lo in range(0, n, BLOCK):
+            _forward_block(a_ptr, a_idx, a_val, row0, a_diag[d0:d0 + n], a_inv_diag[d0:d0 + n],
+                           b, x, lo, min(n, lo + BLOCK))
+        _spmv_rows(a_ptr, a_idx, a_val, row0, x, b, r, _RESIDUAL, 0, n)
+        oc, nc = offset[lev + 1], sizes[lev + 1]
+        _spmv_rows(r_ptr, r_idx, r_val, r_row[lev], r, r, bs[oc:oc + nc], _SET, 0, nc)
+    oc, nc = offset[levels - 1], sizes[levels - 1]
+    for i in range(nc):  # the coarsest level: its dense pseudo-inverse
+        s = 0.0
+        for k in range(nc):
+            s += coarse_inverse[i, k] * bs[oc + k]
+        xs[oc + i] = s
+    for lev in range(levels - 2, 0, -1):
+        o, n = offset[lev], sizes[lev]
+        oc, nc = offset[lev + 1], sizes[lev + 1]
+        row0, d0 = a_row[lev - 1], o - base
+        b, x = bs[o:o + n], xs[o:o + n]
+        _spmv_rows(p_ptr, p_idx, p_val, p_row[lev], xs[oc:oc + nc], x, x, _ADD, 0, n)
+        for i in range(n):
+            scratch[i] = x[i]
+        for lo in range(0, n, BLOCK):
+            _backward_block(a_ptr, a_idx, a_val, row0, a_inv_diag[d0:d0 + n], b, x, scratch,
+                            lo, min(n, lo + BLOCK))
 
 
 class _Workspace:
@@ -271,42 +329,28 @@ def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
     smoother) plus a coarse correction that is positive semi-definite whenever
     the coarse cycle is SPD.
 
-    A Python loop over the levels (a handful) calling compiled kernels: compiling
-    the loop itself with numba would recompile every kernel at each call site
-    (measured: 13 s more on a cold start) for a saving of a few microseconds.
+    The finest level runs as thread-parallel kernels called from here; the coarse
+    levels run in one serial compiled call (:func:`_coarse_cycle`). Compiling the whole
+    cycle would make numba recompile every parallel kernel at its call site (measured:
+    13 s more on a cold start).
     """
     xs, bs, rs, scratch = work.xs, work.bs, work.rs, work.scratch
     sizes, offset = h.sizes, h.row_offset
-    levels = h.levels
-    bs[: sizes[0]] = rhs
-
-    def matrix(lev: int) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, int],
-                                  np.ndarray, np.ndarray]:
-        """((ptr, idx, val, row0), diagonal positions, inverse diagonal) of level lev."""
-        if lev == 0:
-            return (*fine[:3], 0), fine[3], fine[4]
-        rows = slice(int(offset[lev] - sizes[0]), int(offset[lev] - sizes[0] + sizes[lev]))
-        return ((h.a_ptr, h.a_idx, h.a_val, int(h.a_row[lev - 1])), h.a_diag[rows],
-                h.a_inv_diag[rows])
-
-    for lev in range(levels - 1):
-        o, n = offset[lev], sizes[lev]
-        b, x, r = bs[o:o + n], xs[o:o + n], rs[o:o + n]
-        a, diag, inv_diag = matrix(lev)
-        _forward_sweep_from_zero(*a, diag, inv_diag, b, x)
-        _spmv(*a, x, b, r, _RESIDUAL)
-        oc, nc = offset[lev + 1], sizes[lev + 1]
-        _spmv(h.r_ptr, h.r_idx, h.r_val, int(h.r_row[lev]), r, r, bs[oc:oc + nc], _SET)
-    oc, nc = offset[levels - 1], sizes[levels - 1]
-    np.dot(h.coarse_inverse, bs[oc:oc + nc], out=xs[oc:oc + nc])
-    for lev in range(levels - 2, -1, -1):
-        o, n = offset[lev], sizes[lev]
-        oc, nc = offset[lev + 1], sizes[lev + 1]
-        b, x = bs[o:o + n], xs[o:o + n]
-        _spmv(h.p_ptr, h.p_idx, h.p_val, int(h.p_row[lev]), xs[oc:oc + nc], x, x, _ADD)
-        a, _, inv_diag = matrix(lev)
-        _backward_sweep(*a, inv_diag, b, x, scratch[:n])
-    out[:] = xs[: sizes[0]]
+    n = sizes[0]
+    if h.levels == 1:
+        np.dot(h.coarse_inverse, rhs, out=out)
+        return
+    ptr, idx, val, diag, inv_diag = fine
+    x, r, b1 = xs[:n], rs[:n], bs[n:n + sizes[1]]
+    _forward_sweep_from_zero(ptr, idx, val, 0, diag, inv_diag, rhs, x)
+    _spmv(ptr, idx, val, 0, x, rhs, r, _RESIDUAL)
+    _spmv(h.r_ptr, h.r_idx, h.r_val, int(h.r_row[0]), r, r, b1, _SET)
+    _coarse_cycle(h.a_ptr, h.a_idx, h.a_val, h.a_row, h.a_diag, h.a_inv_diag, h.p_ptr, h.p_idx,
+                  h.p_val, h.p_row, h.r_ptr, h.r_idx, h.r_val, h.r_row, sizes, offset,
+                  h.coarse_inverse, xs, bs, rs, scratch)
+    _spmv(h.p_ptr, h.p_idx, h.p_val, int(h.p_row[0]), xs[n:n + sizes[1]], x, x, _ADD)
+    _backward_sweep(ptr, idx, val, 0, inv_diag, rhs, x, scratch)
+    out[:] = x
 
 
 @numba.njit(parallel=True, cache=True)
