@@ -411,6 +411,15 @@ def amg_cg(matrix: sp.csr_matrix, rhs: np.ndarray, x0: np.ndarray | None,
     return x, max_iterations, False
 
 
+def residual_norm(matrix: sp.csr_matrix, rhs: np.ndarray, x: np.ndarray) -> float:
+    """||rhs - matrix @ x|| by the compiled, thread-parallel kernels (fixed-block sums)."""
+    r = np.empty(rhs.shape[0])
+    _spmv(matrix.indptr.astype(np.uint64), unsigned(matrix.indices), matrix.data, 0,
+          np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(rhs, dtype=np.float64),
+          r, _RESIDUAL)
+    return float(np.sqrt(_dot(r, r)))
+
+
 def apply_v_cycle(hierarchy: Hierarchy, matrix: sp.csr_matrix, rhs: np.ndarray) -> np.ndarray:
     """One V-cycle of ``hierarchy``, smoothing ``matrix`` on the finest level, applied to
     ``rhs`` (the preconditioner as a function)."""

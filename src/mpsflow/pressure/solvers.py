@@ -33,7 +33,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from threadpoolctl import threadpool_limits
 
-from .amg import Hierarchy, amg_cg, apply_v_cycle, build_hierarchy
+from .amg import Hierarchy, amg_cg, apply_v_cycle, build_hierarchy, residual_norm
 
 SOLVERS: tuple[str, ...] = ("cg", "bicgstab", "direct")
 _blas_limited = False
@@ -125,7 +125,7 @@ def solve_ppe(
         x, info = krylov(matrix, rhs, x0=x0, rtol=rtol, atol=0.0, maxiter=max_iterations,
                          M=m, callback=count)
         converged = info == 0
-    residual = float(np.linalg.norm(rhs - matrix @ x)) / norm_b
+    residual = residual_norm(matrix, rhs, x) / norm_b
     return SolveResult(x, iterations, residual, bool(converged and np.isfinite(residual)))
 
 
