@@ -52,9 +52,9 @@ class Hierarchy:
     vectors. The matrices of the coarse levels l >= 1 are stacked CSR arrays
     (``a_ptr`` has one extra entry per level; level l's rows start at
     ``a_row[l - 1]``), likewise P_l (rows of level l, columns of level l+1) and
-    R_l (rows of level l+1, columns of level l), l = 0 .. levels-2. ``a_diag`` and
-    ``a_inv_diag`` hold, row by row of the stacked coarse matrices, where each row's
-    diagonal entry sits in ``a_idx`` and its inverse (see :func:`diagonal_of`). The
+    R_l (rows of level l+1, columns of level l), l = 0 .. levels-2. ``a_inv_diag``
+    holds, row by row of the stacked coarse matrices, the inverse diagonal (see
+    :func:`inverse_diagonal`). The
     finest level's matrix is not stored: a V-cycle smooths with the matrix being
     solved (see :func:`amg_cg`).
     """
@@ -73,7 +73,6 @@ class Hierarchy:
     r_idx: np.ndarray
     r_val: np.ndarray
     r_row: np.ndarray
-    a_diag: np.ndarray
     a_inv_diag: np.ndarray
     coarse_inverse: np.ndarray
 
@@ -117,15 +116,10 @@ def build_hierarchy(matrix: sp.csr_matrix, max_coarse: int = 200) -> Hierarchy:
     a_ptr, a_idx, a_val, a_row = _stack([lv.A for lv in levels[1:]])
     p_ptr, p_idx, p_val, p_row = _stack([lv.P for lv in levels[:-1]])
     r_ptr, r_idx, r_val, r_row = _stack([lv.R for lv in levels[:-1]])
-    a_diag = np.empty(max(int(sizes[1:].sum()), 1), dtype=np.uint64)
-    a_inv_diag = np.zeros(a_diag.shape[0])
-    for lev in range(1, len(levels)):
-        rows = slice(int(row_offset[lev] - sizes[0]), int(row_offset[lev] - sizes[0] + sizes[lev]))
-        a_diag[rows], a_inv_diag[rows] = diagonal_of(a_ptr, a_idx, a_val, int(a_row[lev - 1]),
-                                                     int(sizes[lev]))
+    a_inv_diag = np.concatenate([inverse_diagonal(lv.A) for lv in levels[1:]] or [np.zeros(1)])
     coarse_inverse = np.linalg.pinv(levels[-1].A.toarray())
     return Hierarchy(sizes, row_offset, a_ptr, a_idx, a_val, a_row, p_ptr, p_idx, p_val,
-                     p_row, r_ptr, r_idx, r_val, r_row, a_diag, a_inv_diag,
+                     p_row, r_ptr, r_idx, r_val, r_row, a_inv_diag,
                      np.ascontiguousarray(coarse_inverse))
 
 
@@ -180,24 +174,12 @@ def _spmv(ptr, idx, val, row0, x, b, out, mode):  # noqa: ANN001, ANN202
         _spmv_rows(ptr, idx, val, row0, x, b, out, mode, blk * BLOCK, min(n, (blk + 1) * BLOCK))
 
 
-@numba.njit(parallel=True, cache=True)
-def diagonal_of(ptr, idx, val, row0, n):  # noqa: ANN001, ANN201
-    """(position of each row's diagonal entry in ``idx``, 1 / diagonal) of the n rows of a
-    stacked CSR matrix with sorted columns; a row without a (non-zero) diagonal gets the
-    position of its first column past the diagonal and inverse 0 (the sweeps leave it)."""
-    diag = np.empty(n, dtype=np.uint64)
-    inv_diag = np.zeros(n)
-    for i in prange(n):
-        end = ptr[row0 + i + 1]
-        d = end
-        for k in range(ptr[row0 + i], end):
-            if idx[k] >= i:
-                d = k
-                break
-        diag[i] = d
-        if d < end and idx[d] == i and val[d] != 0.0:
-            inv_diag[i] = 1.0 / val[d]
-    return diag, inv_diag
+def inverse_diagonal(matrix: sp.spmatrix) -> np.ndarray:
+    """1 / a_ii of every row, 0 where the diagonal is 0 (the sweeps then leave that row)."""
+    diag = np.asarray(matrix.diagonal(), dtype=np.float64)
+    out = np.zeros_like(diag)
+    np.divide(1.0, diag, out=out, where=diag != 0.0)
+    return out
 
 
 @numba.njit(cache=True, inline="always")
@@ -230,34 +212,36 @@ def _backward_sweep(ptr, idx, val, row0, inv_diag, b, x, x_old):  # noqa: ANN001
 
 
 @numba.njit(cache=True, inline="always")
-def _forward_block(ptr, idx, val, row0, diag, inv_diag, b, x, lo, hi):  # noqa: ANN001, ANN202
+def _forward_block(ptr, idx, val, row0, inv_diag, b, x, lo, hi):  # noqa: ANN001, ANN202
     """The block lo..hi-1 of :func:`_forward_sweep_from_zero`."""
     for i in range(lo, hi):
         s = b[i]
-        for k in range(ptr[row0 + i], diag[i]):
+        for k in range(ptr[row0 + i], ptr[row0 + i + 1]):
             j = idx[k]
+            if j >= i:  # sorted columns: the rest of the row multiplies zeros
+                break
             s -= val[k] * (x[j] if j >= lo else 0.0)
         x[i] = s * inv_diag[i]
 
 
 @numba.njit(parallel=True, cache=True)
-def _forward_sweep_from_zero(ptr, idx, val, row0, diag, inv_diag, b, x):  # noqa: ANN001, ANN202
+def _forward_sweep_from_zero(ptr, idx, val, row0, inv_diag, b, x):  # noqa: ANN001, ANN202
     """One forward hybrid Gauss-Seidel sweep on A x = b from x = 0 (the pre-smoother).
 
     Gauss-Seidel inside fixed row blocks, first row first, Jacobi across them. From
     a zero guess only the already updated rows of the own block, lo <= j < i,
-    contribute, so a row is read only up to its diagonal (``diag``, from
-    :func:`diagonal_of`) and no copy of x is needed: half the matrix traffic of a
-    general sweep, with the same result (the terms skipped are products with zeros).
+    contribute, so with sorted columns a row is read only up to its diagonal and no
+    copy of x is needed: half the matrix traffic of a general sweep, with the same
+    result (the terms skipped are products with zeros).
     """
     n = b.shape[0]
     for blk in prange((n + BLOCK - 1) // BLOCK):
-        _forward_block(ptr, idx, val, row0, diag, inv_diag, b, x, blk * BLOCK,
+        _forward_block(ptr, idx, val, row0, inv_diag, b, x, blk * BLOCK,
                        min(n, (blk + 1) * BLOCK))
 
 
 @numba.njit(cache=True)
-def _coarse_cycle(a_ptr, a_idx, a_val, a_row, a_diag, a_inv_diag, p_ptr, p_idx, p_val,  # noqa: ANN001, ANN201
+def _coarse_cycle(a_ptr, a_idx, a_val, a_row, a_inv_diag, p_ptr, p_idx, p_val,  # noqa: ANN001, ANN201
                   p_row, r_ptr, r_idx, r_val, r_row, sizes, offset, coarse_inverse, xs, bs, rs,
                   scratch):
     """Levels 1 .. L-1 of the V-cycle in one serial call: from level 1's right-hand side
@@ -269,14 +253,14 @@ def _coarse_cycle(a_ptr, a_idx, a_val, a_row, a_diag, a_inv_diag, p_ptr, p_idx, 
     overhead (some 20 calls of 10-20 microseconds per cycle) than their work.
     """
     levels = sizes.shape[0]
-    base = sizes[0]  # a_diag / a_inv_diag start with level 1
+    base = sizes[0]  # a_inv_diag starts with level 1
     for lev in range(1, levels - 1):
         o, n = offset[lev], sizes[lev]
         row0, d0 = a_row[lev - 1], o - base
         b, x, r = bs[o:o + n], xs[o:o + n], rs[o:o + n]
         for lo in range(0, n, BLOCK):
-            _forward_block(a_ptr, a_idx, a_val, row0, a_diag[d0:d0 + n], a_inv_diag[d0:d0 + n],
-                           b, x, lo, min(n, lo + BLOCK))
+            _forward_block(a_ptr, a_idx, a_val, row0, a_inv_diag[d0:d0 + n], b, x, lo,
+                           min(n, lo + BLOCK))
         _spmv_rows(a_ptr, a_idx, a_val, row0, x, b, r, _RESIDUAL, 0, n)
         oc, nc = offset[lev + 1], sizes[lev + 1]
         _spmv_rows(r_ptr, r_idx, r_val, r_row[lev], r, r, bs[oc:oc + nc], _SET, 0, nc)
@@ -311,11 +295,11 @@ class _Workspace:
 def _fine(matrix: sp.csr_matrix) -> tuple[np.ndarray, ...]:
     """CSR arrays of ``matrix`` in the kernels' types (unsigned pointers and indices),
     column indices sorted within rows (the zero-guess sweep relies on it), then the
-    diagonal's positions and inverse (:func:`diagonal_of`)."""
+    inverse diagonal (:func:`inverse_diagonal`)."""
     if not matrix.has_sorted_indices:
         matrix.sort_indices()
     ptr, idx = matrix.indptr.astype(np.uint64), unsigned(matrix.indices)
-    return (ptr, idx, matrix.data, *diagonal_of(ptr, idx, matrix.data, 0, matrix.shape[0]))
+    return ptr, idx, matrix.data, inverse_diagonal(matrix)
 
 
 def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
@@ -340,12 +324,12 @@ def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
     if h.levels == 1:
         np.dot(h.coarse_inverse, rhs, out=out)
         return
-    ptr, idx, val, diag, inv_diag = fine
+    ptr, idx, val, inv_diag = fine
     x, r, b1 = xs[:n], rs[:n], bs[n:n + sizes[1]]
-    _forward_sweep_from_zero(ptr, idx, val, 0, diag, inv_diag, rhs, x)
+    _forward_sweep_from_zero(ptr, idx, val, 0, inv_diag, rhs, x)
     _spmv(ptr, idx, val, 0, x, rhs, r, _RESIDUAL)
     _spmv(h.r_ptr, h.r_idx, h.r_val, int(h.r_row[0]), r, r, b1, _SET)
-    _coarse_cycle(h.a_ptr, h.a_idx, h.a_val, h.a_row, h.a_diag, h.a_inv_diag, h.p_ptr, h.p_idx,
+    _coarse_cycle(h.a_ptr, h.a_idx, h.a_val, h.a_row, h.a_inv_diag, h.p_ptr, h.p_idx,
                   h.p_val, h.p_row, h.r_ptr, h.r_idx, h.r_val, h.r_row, sizes, offset,
                   h.coarse_inverse, xs, bs, rs, scratch)
     _spmv(h.p_ptr, h.p_idx, h.p_val, int(h.p_row[0]), xs[n:n + sizes[1]], x, x, _ADD)
