@@ -32,7 +32,7 @@ from mpsflow.pressure import (
     solve_ppe,
     source_names,
 )
-from mpsflow.pressure.amg import BLOCK, apply_v_cycle, build_hierarchy
+from mpsflow.pressure.amg import BLOCK, INTERPOLATION, apply_v_cycle, build_hierarchy
 from mpsflow.pressure.sources import register_source
 
 H = 1.3 * L0
@@ -336,7 +336,8 @@ def test_compiled_v_cycle_is_spd_and_contracts(grid):
         np.testing.assert_allclose(m, m.T, atol=1e-12 * np.abs(m).max())
         assert np.linalg.eigvalsh(0.5 * (m + m.T)).min() > 0.0
         reference = pyamg.ruge_stuben_solver(
-            a, max_coarse=20, presmoother=("gauss_seidel", {"sweep": "forward"}),
+            a, max_coarse=20, interpolation=INTERPOLATION,
+            presmoother=("gauss_seidel", {"sweep": "forward"}),
             postsmoother=("gauss_seidel", {"sweep": "backward"})).aspreconditioner(cycle="V")
         b = rng.standard_normal(n)
         np.testing.assert_allclose(apply_v_cycle(h, a, b), reference.matvec(b), rtol=1e-10)

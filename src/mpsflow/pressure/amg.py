@@ -108,9 +108,18 @@ def _stack(matrices: list[sp.csr_matrix]) -> tuple[np.ndarray, ...]:
     return ptr, idx, val, starts
 
 
+#: pyamg's interpolation for the hierarchy: "direct" builds in 38 ms instead of 55 ms
+#: ("classical") at 20k particles with the same iterations on a fresh hierarchy; over
+#: 200 flowing dam-break steps 9.8 instead of 9.6 iterations, 8 builds instead of 10,
+#: solve 24.4-24.6 against 26.1-27.0 ms per step.
+INTERPOLATION: str = "direct"
+
+
 def build_hierarchy(matrix: sp.csr_matrix, max_coarse: int = 200) -> Hierarchy:
-    """Ruge-Stueben hierarchy of ``matrix`` (pyamg's classical AMG), flattened."""
-    levels = pyamg.ruge_stuben_solver(sp.csr_matrix(matrix), max_coarse=max_coarse).levels
+    """Ruge-Stueben hierarchy of ``matrix`` (pyamg's classical AMG with direct
+    interpolation, :data:`INTERPOLATION`), flattened."""
+    levels = pyamg.ruge_stuben_solver(sp.csr_matrix(matrix), max_coarse=max_coarse,
+                                      interpolation=INTERPOLATION).levels
     sizes = np.asarray([lv.A.shape[0] for lv in levels], dtype=np.int64)
     row_offset = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.int64)
     a_ptr, a_idx, a_val, a_row = _stack([lv.A for lv in levels[1:]])
