@@ -399,12 +399,16 @@ class NeighborList:
         return cls(radius, skin, indptr, indices, position.copy(), bounds, sub_radii=sub_radii)
 
     def _filter(self) -> None:
-        """Build the sub-lists, longest first, each filtered from the shortest list above it."""
+        """Build the sub-lists, longest first, up to three at a time in one filtering pass
+        over the shortest list above them."""
         self._sub = {}
         source = (self.indptr, self.indices)
-        for r in sorted(self.sub_radii, reverse=True):
-            self._sub[r] = filter_pairs(self.reference, *source, r + self.skin)
-            source = self._sub[r]
+        radii = sorted(self.sub_radii, reverse=True)
+        for start in range(0, len(radii), 3):
+            group = radii[start:start + 3]
+            lists = filter_pairs_multi(self.reference, *source, tuple(r + self.skin for r in group))
+            self._sub.update(zip(group, lists, strict=True))
+            source = lists[-1]
 
     def pairs(self, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """CSR ``(indptr, indices)`` holding at least every pair closer than ``radius``."""
