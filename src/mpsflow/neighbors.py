@@ -164,8 +164,9 @@ def _fill_pairs(
 
 
 @njit(cache=True, parallel=True)
-def _count_within(position, indptr, indices, r2max):
-    """counts[i, m] = number of j in row i with r_ij^2 < r2max[m], m < 3 (compare, no jump)."""
+def _count_within(position, indptr, indices, r2max, inside):
+    """counts[i, m] = number of j in row i with r_ij^2 < r2max[m], m < 3 (compare, no jump);
+    ``inside[p]`` gets pair p's bits (bit m: within radius m) for :func:`_fill_within`."""
     n = position.shape[0]
     k = r2max.shape[0]
     counts = np.zeros((n, k), dtype=np.int64)
@@ -178,9 +179,13 @@ def _count_within(position, indptr, indices, r2max):
         c2 = 0
         for p in range(indptr[i], indptr[i + 1]):
             r2 = squared_distance(position, i, indices[p])
-            c0 += r2 < r0
-            c1 += r2 < r1
-            c2 += r2 < r2_
+            b0 = r2 < r0
+            b1 = r2 < r1
+            b2 = r2 < r2_
+            c0 += b0
+            c1 += b1
+            c2 += b2
+            inside[p] = b0 + 2 * b1 + 4 * b2
         counts[i, 0] = c0
         if k > 1:
             counts[i, 1] = c1
@@ -199,50 +204,50 @@ def _keep(sub_indices, q, end, j, inside):
 
 
 @njit(cache=True, parallel=True)
-def _fill_within(position, indptr, indices, r2max, sub_ptr, sub_indices):
-    """Write row i's pairs with r_ij^2 < r2max[m] to sub_indices[sub_ptr[m, i]:sub_ptr[m, i+1]].
+def _fill_within(indptr, indices, inside, sub_ptr, sub_indices):
+    """Write row i's pairs within radius m (bit m of ``inside``, from :func:`_count_within`)
+    to sub_indices[sub_ptr[m, i]:sub_ptr[m, i+1]]: no distance is computed again.
 
     Each candidate is written at the row's cursor and the cursor advances only when the
     pair is inside (a compare instead of a jump: the particles' disorder makes the
     cut-off unpredictable); a full row takes no more writes, so a row never spills.
     At most 3 radii (scalar cursors).
     """
-    n = position.shape[0]
-    k = r2max.shape[0]
-    r0 = r2max[0]
-    r1 = r2max[1] if k > 1 else 0.0
-    r2_ = r2max[2] if k > 2 else 0.0
+    n = indptr.shape[0] - 1
+    k = sub_ptr.shape[0]
     for i in prange(n):
         q0, e0 = sub_ptr[0, i], sub_ptr[0, i + 1]
         q1, e1 = (sub_ptr[1, i], sub_ptr[1, i + 1]) if k > 1 else (0, 0)
         q2, e2 = (sub_ptr[2, i], sub_ptr[2, i + 1]) if k > 2 else (0, 0)
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
-            r2 = squared_distance(position, i, j)
-            q0 = _keep(sub_indices, q0, e0, j, r2 < r0)
-            q1 = _keep(sub_indices, q1, e1, j, r2 < r1)
-            q2 = _keep(sub_indices, q2, e2, j, r2 < r2_)
+            bits = inside[p]
+            q0 = _keep(sub_indices, q0, e0, j, bits & 1)
+            q1 = _keep(sub_indices, q1, e1, j, (bits >> 1) & 1)
+            q2 = _keep(sub_indices, q2, e2, j, (bits >> 2) & 1)
 
 
 def filter_pairs_multi(position: np.ndarray, indptr: np.ndarray, indices: np.ndarray,
                        radii: tuple[float, ...]) -> list[tuple[np.ndarray, np.ndarray]]:
     """For each radius, the pairs of the CSR list ``(indptr, indices)`` with r_ij < radius.
 
-    One counting and one filling pass serve all radii (each distance is computed once
-    per pass); rows stay sorted; pointers and indices are unsigned like
+    One counting pass computes each distance once and keeps, per pair, a byte of
+    which radii it lies within; the filling pass reads those bytes instead of the
+    positions. Rows stay sorted; pointers and indices are unsigned like
     :func:`find_pairs`. The lists share one index buffer. At most 3 radii.
     """
     if not 1 <= len(radii) <= 3:
         raise ValueError(f"filter_pairs_multi: 1 to 3 radii, got {len(radii)}")
     n = position.shape[0]
     r2max = np.asarray(radii, dtype=np.float64) ** 2
-    counts = _count_within(position, indptr, indices, r2max)
+    inside = np.empty(indices.shape[0], dtype=np.uint8)  # 1 byte per pair, for one step
+    counts = _count_within(position, indptr, indices, r2max, inside)
     sub_ptr = np.zeros((r2max.shape[0], n + 1), dtype=np.int64)
     np.cumsum(counts.T, axis=1, out=sub_ptr[:, 1:])
     base = np.concatenate(([0], np.cumsum(sub_ptr[:, -1])))
     sub_ptr += base[:-1, None]
     sub_indices = np.empty(base[-1], dtype=indices.dtype)
-    _fill_within(position, indptr, indices, r2max, sub_ptr, sub_indices)
+    _fill_within(indptr, indices, inside, sub_ptr, sub_indices)
     return [(unsigned(sub_ptr[m] - base[m]), unsigned(sub_indices[base[m]:base[m + 1]]))
             for m in range(r2max.shape[0])]
 
