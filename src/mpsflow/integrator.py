@@ -1,7 +1,7 @@
 """The semi-implicit MPS time step (equations.md section 8).
 
 One call of :func:`advance` moves a :class:`~mpsflow.particles.ParticleState`
-1. neighbour list (rebuilt only when particles moved more than skin/2);
+from t^n to t^{n+1}:
 
 1. neighbour list (rebuilt only when particles moved more than skin/2);
 2. explicit step: u* = u^n + dt (g + nu lap u^n), r* = r^n + dt u* (fluid);
@@ -30,7 +30,7 @@ from numba import njit, prange
 
 from . import operators
 from .kernels import QUADRATIC_SUPPORT, quadratic_alpha
-from .neighbors import NeighborList, filter_pairs, filter_pairs_multi
+from .neighbors import NeighborList, filter_pairs_multi
 from .particles import DUMMY, FLUID, ParticleState, fluid_outside_box
 from .pressure import SOURCE_TERMS, PPESolver, SourceContext, assemble_ppe
 
@@ -196,12 +196,9 @@ def step_pairs(position: np.ndarray, nlist: NeighborList, scheme: Scheme
     (measured in a flowing dam break). Exact lists cost one filtering pass per step.
     """
     kernel_reach = QUADRATIC_SUPPORT * scheme.h
-    source = nlist.pairs(max(kernel_reach, scheme.re_pnd))
-    if kernel_reach == scheme.re_pnd:
-        pairs = filter_pairs(position, *source, kernel_reach)
-        return pairs, pairs
-    kernel_pairs, pnd_pairs = filter_pairs_multi(position, *source, (kernel_reach, scheme.re_pnd))
-    return kernel_pairs, pnd_pairs
+    radii = tuple(dict.fromkeys((kernel_reach, scheme.re_pnd)))  # one list if they are equal
+    lists = filter_pairs_multi(position, *nlist.pairs(max(radii)), radii)
+    return lists[0], lists[-1]
 
 
 def density_field(state_kind: np.ndarray, position: np.ndarray, pnd: np.ndarray,

@@ -252,13 +252,6 @@ def filter_pairs_multi(position: np.ndarray, indptr: np.ndarray, indices: np.nda
             for m in range(r2max.shape[0])]
 
 
-def filter_pairs(position: np.ndarray, indptr: np.ndarray, indices: np.ndarray, radius: float
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """The pairs of the CSR list ``(indptr, indices)`` with r_ij < ``radius`` (rows stay
-    sorted), with unsigned pointers and indices like :func:`find_pairs`."""
-    return filter_pairs_multi(position, indptr, indices, (radius,))[0]
-
-
 def _cell_offsets(dim: int) -> np.ndarray:
     """All 3^d offsets in {-1, 0, 1}^d."""
     grids = np.meshgrid(*([np.array([-1, 0, 1])] * dim), indexing="ij")

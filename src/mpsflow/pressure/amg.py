@@ -54,7 +54,7 @@ class Hierarchy:
     ``a_row[l - 1]``), likewise P_l (rows of level l, columns of level l+1) and
     R_l (rows of level l+1, columns of level l), l = 0 .. levels-2. ``a_inv_diag``
     holds, row by row of the stacked coarse matrices, the inverse diagonal (see
-    :func:`inverse_diagonal`). The
+    :func:`_fine`). The
     finest level's matrix is not stored: a V-cycle smooths with the matrix being
     solved (see :func:`amg_cg`).
     """
@@ -125,7 +125,7 @@ def build_hierarchy(matrix: sp.csr_matrix, max_coarse: int = 200) -> Hierarchy:
     a_ptr, a_idx, a_val, a_row = _stack([lv.A for lv in levels[1:]])
     p_ptr, p_idx, p_val, p_row = _stack([lv.P for lv in levels[:-1]])
     r_ptr, r_idx, r_val, r_row = _stack([lv.R for lv in levels[:-1]])
-    a_inv_diag = np.concatenate([inverse_diagonal(lv.A) for lv in levels[1:]] or [np.zeros(1)])
+    a_inv_diag = np.concatenate([_fine(lv.A)[3] for lv in levels[1:]] or [np.zeros(1)])
     coarse_inverse = np.linalg.pinv(levels[-1].A.toarray())
     return Hierarchy(sizes, row_offset, a_ptr, a_idx, a_val, a_row, p_ptr, p_idx, p_val,
                      p_row, r_ptr, r_idx, r_val, r_row, a_inv_diag,
@@ -183,19 +183,12 @@ def _spmv(ptr, idx, val, row0, x, b, out, mode):  # noqa: ANN001, ANN202
         _spmv_rows(ptr, idx, val, row0, x, b, out, mode, blk * BLOCK, min(n, (blk + 1) * BLOCK))
 
 
-def inverse_diagonal(matrix: sp.spmatrix) -> np.ndarray:
-    """1 / a_ii of every row, 0 where the diagonal is 0 (the sweeps then leave that row)."""
-    diag = np.asarray(matrix.diagonal(), dtype=np.float64)
-    out = np.zeros_like(diag)
-    np.divide(1.0, diag, out=out, where=diag != 0.0)
-    return out
-
-
 @numba.njit(cache=True)
 def _inverse_diagonal_sorted(ptr, idx, val):  # noqa: ANN001, ANN202
-    """:func:`inverse_diagonal` of a CSR matrix with sorted columns, in one serial pass
-    that stops each row at its diagonal (scipy's ``diagonal()`` took 0.45 ms at 20k,
-    this 0.23; serial: a parallel kernel costs more to compile than it would save)."""
+    """1 / a_ii of every row of a CSR matrix with sorted columns, 0 where the diagonal is 0
+    (the sweeps then leave that row), in one serial pass that stops each row at its
+    diagonal (scipy's ``diagonal()`` took 0.45 ms at 20k, this 0.23; serial: a parallel
+    kernel costs more to compile than it would save)."""
     n = ptr.shape[0] - 1
     out = np.zeros(n)
     for i in range(n):
@@ -321,7 +314,7 @@ class _Workspace:
 def _fine(matrix: sp.csr_matrix) -> tuple[np.ndarray, ...]:
     """CSR arrays of ``matrix`` in the kernels' types (unsigned pointers and indices),
     column indices sorted within rows (the zero-guess sweep relies on it), then the
-    inverse diagonal (:func:`inverse_diagonal`)."""
+    inverse diagonal (:func:`_inverse_diagonal_sorted`)."""
     if not matrix.has_sorted_indices:
         matrix.sort_indices()
     ptr, idx = matrix.indptr.astype(np.uint64), unsigned(matrix.indices)
@@ -421,8 +414,9 @@ def amg_cg(matrix: sp.csr_matrix, rhs: np.ndarray, x0: np.ndarray | None,
     return x, max_iterations, False
 
 
-def residual_norm(matrix: sp.csr_matrix, rhs: np.ndarray, x: np.ndarray) -> float:
+def residual_norm(matrix: sp.spmatrix, rhs: np.ndarray, x: np.ndarray) -> float:
     """||rhs - matrix @ x|| by the compiled, thread-parallel kernels (fixed-block sums)."""
+    matrix = matrix if matrix.format == "csr" else matrix.tocsr()
     r = np.empty(rhs.shape[0])
     _spmv(matrix.indptr.astype(np.uint64), unsigned(matrix.indices), matrix.data, 0,
           np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(rhs, dtype=np.float64),
