@@ -89,6 +89,7 @@ def test_bench_command_reports_throughput_and_phases(tmp_path: Path) -> None:
                                        "3", "--warmup", "1", "--repeat", "2", "--json", str(out)])
     assert result.exit_code == 0, result.output
     assert "particle-steps/s" in result.output and "best of 2; median" in result.output
+    assert "--checkpoint FILE times a saved, flowing state" in result.output
     row = json.loads(out.read_text())["rows"][0]
     # two fresh-process runs: the fastest is reported, the median lies between the runs
     runs = row["ms_per_step_runs"]

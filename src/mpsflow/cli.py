@@ -454,6 +454,9 @@ def bench(sizes: str, threads: str | None, steps: int, warmup: int, repeat: int,
                           f"{r['particle_steps_per_second']:>11,.0f} particle-steps/s  "
                           f"PPE {r['ppe_iterations_mean']:.1f} it  {r['peak_rss_mb']:.0f} MB")
     click.echo(_bench.markdown_table(rows))
+    if checkpoint is None:
+        console.print("timed from the initial state, the cheapest steps of a run (a dam break "
+                      "at rest); --checkpoint FILE times a saved, flowing state")
     if json_path is not None:
         atomic_write_text(json_path, json.dumps({"machine": _bench.machine(), "rows": rows},
                                                 indent=1))
