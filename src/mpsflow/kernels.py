@@ -67,7 +67,9 @@ def quadratic_dw_over_r(r: float, h: float, alpha: float) -> float:
     """W'(r) / r = (alpha_d / h)(3/(8h) - 3/(4r)) on 0 < r < 2h, else 0 (section 4).
 
     The factor of grad_i W_ij = (W'(r)/r) r_ij, written with one division by r and,
-    like :func:`mps_weight`, without a branch.
+    like :func:`mps_weight`, without a branch. The constant (0.75 alpha_d / h) is
+    divided by r, not 0.75 alone, so that the result stays finite wherever it is
+    representable (a subnormal r overflowed 0.75 / r; a hypothesis example).
     """
-    f = alpha / h * (0.375 / h - 0.75 / (h if r <= 0.0 else r))
+    f = 0.375 * alpha / (h * h) - (0.75 * alpha / h) / (h if r <= 0.0 else r)
     return 0.0 if (r >= 2.0 * h or r <= 0.0) else f
