@@ -104,6 +104,15 @@ def _insertion_sort(a, lo, hi):
 
 
 @njit(cache=True, inline="always")
+def _keep(sub_indices, q, end, j, inside):
+    """Write j at cursor q of a row ending at ``end``; the cursor advances if ``inside``."""
+    if q < end:
+        sub_indices[q] = j
+        q += inside
+    return q
+
+
+@njit(cache=True, inline="always")
 def _neighbour_cell(position, i, lower, cell_size, shape, offsets, o):
     """Index of the cell at ``offsets[o]`` from particle i's cell, or -1 off the grid
     (particles outside the grid belong to its boundary cells)."""
@@ -156,9 +165,8 @@ def _fill_pairs(
                 continue
             for s in range(cell_start[c], cell_start[c + 1]):
                 j = cell_particles[s]
-                if pos < end:
-                    indices[pos] = j
-                    pos += (squared_distance(position, i, j) < r2max) and j != i
+                pos = _keep(indices, pos, end, j,
+                            (squared_distance(position, i, j) < r2max) and j != i)
         # sort the row so that every operator visits neighbours in the same order
         _insertion_sort(indices, indptr[i], indptr[i + 1])
 
@@ -192,15 +200,6 @@ def _count_within(position, indptr, indices, r2max, inside):
         if k > 2:
             counts[i, 2] = c2
     return counts
-
-
-@njit(cache=True, inline="always")
-def _keep(sub_indices, q, end, j, inside):
-    """Write j at cursor q of a row ending at ``end``; the cursor advances if ``inside``."""
-    if q < end:
-        sub_indices[q] = j
-        q += inside
-    return q
 
 
 @njit(cache=True, parallel=True)
