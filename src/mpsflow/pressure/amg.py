@@ -37,6 +37,7 @@ import pyamg
 import scipy.sparse as sp
 from numba import prange
 
+from ..compiled import FASTMATH
 from ..neighbors import unsigned
 
 #: Rows per smoother block and entries per partial sum (fixed, so results do not
@@ -53,8 +54,8 @@ class Hierarchy:
     (``a_ptr`` has one extra entry per level; level l's rows start at
     ``a_row[l - 1]``), likewise P_l (rows of level l, columns of level l+1) and
     R_l (rows of level l+1, columns of level l), l = 0 .. levels-2. ``a_inv_diag``
-    holds, row by row of the stacked coarse matrices, the inverse diagonal (see
-    :func:`_fine`). The
+    and ``a_lower_end`` hold, row by row of the stacked coarse matrices, the inverse
+    diagonal and where the row's strictly lower part ends (see :func:`_diagonal`). The
     finest level's matrix is not stored: a V-cycle smooths with the matrix being
     solved (see :func:`amg_cg`).
     """
@@ -74,6 +75,7 @@ class Hierarchy:
     r_val: np.ndarray
     r_row: np.ndarray
     a_inv_diag: np.ndarray
+    a_lower_end: np.ndarray
     coarse_inverse: np.ndarray
 
     @property
@@ -125,10 +127,13 @@ def build_hierarchy(matrix: sp.csr_matrix, max_coarse: int = 200) -> Hierarchy:
     a_ptr, a_idx, a_val, a_row = _stack([lv.A for lv in levels[1:]])
     p_ptr, p_idx, p_val, p_row = _stack([lv.P for lv in levels[:-1]])
     r_ptr, r_idx, r_val, r_row = _stack([lv.R for lv in levels[:-1]])
-    a_inv_diag = np.concatenate([_fine(lv.A)[3] for lv in levels[1:]] or [np.zeros(1)])
+    diagonals = [_diagonal(a_ptr, a_idx, a_val, a_row[lev - 1], sizes[lev])
+                 for lev in range(1, len(levels))]
+    a_inv_diag = np.concatenate([d[0] for d in diagonals] or [np.zeros(1)])
+    a_lower_end = np.concatenate([d[1] for d in diagonals] or [np.zeros(1, dtype=np.uint64)])
     coarse_inverse = np.linalg.pinv(levels[-1].A.toarray())
     return Hierarchy(sizes, row_offset, a_ptr, a_idx, a_val, a_row, p_ptr, p_idx, p_val,
-                     p_row, r_ptr, r_idx, r_val, r_row, a_inv_diag,
+                     p_row, r_ptr, r_idx, r_val, r_row, a_inv_diag, a_lower_end,
                      np.ascontiguousarray(coarse_inverse))
 
 
@@ -141,7 +146,7 @@ def _sum_in_order(partial: np.ndarray) -> float:
     return total
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(parallel=True, cache=True, fastmath=FASTMATH)
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
     """sum(a * b), added in fixed blocks so the result is independent of the threads."""
     n = a.shape[0]
@@ -159,7 +164,7 @@ def _dot(a: np.ndarray, b: np.ndarray) -> float:
 _SET, _ADD, _RESIDUAL = 0, 1, 2
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", fastmath=FASTMATH)
 def _spmv_rows(ptr, idx, val, row0, x, b, out, mode, lo, hi):  # noqa: ANN001, ANN202
     """Rows lo..hi-1 of :func:`_spmv` (the serial core it and the coarse cycle share)."""
     for i in range(lo, hi):
@@ -174,7 +179,7 @@ def _spmv_rows(ptr, idx, val, row0, x, b, out, mode, lo, hi):  # noqa: ANN001, A
             out[i] = b[i] - s
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(parallel=True, cache=True, fastmath=FASTMATH)
 def _spmv(ptr, idx, val, row0, x, b, out, mode):  # noqa: ANN001, ANN202
     """out = M x, out += M x or out = b - M x (``mode``) for the stacked CSR matrix M
     whose row pointers start at ptr[row0]; rows shared out in blocks of ``BLOCK``."""
@@ -184,35 +189,43 @@ def _spmv(ptr, idx, val, row0, x, b, out, mode):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True)
-def _inverse_diagonal_sorted(ptr, idx, val):  # noqa: ANN001, ANN202
-    """1 / a_ii of every row of a CSR matrix with sorted columns, 0 where the diagonal is 0
-    (the sweeps then leave that row), in one serial pass that stops each row at its
-    diagonal (scipy's ``diagonal()`` took 0.45 ms at 20k, this 0.23; serial: a parallel
-    kernel costs more to compile than it would save)."""
-    n = ptr.shape[0] - 1
-    out = np.zeros(n)
+def _diagonal(ptr, idx, val, row0, n):  # noqa: ANN001, ANN202
+    """For rows 0..n-1 of the stacked CSR matrix whose row pointers start at ptr[row0]
+    (columns sorted): 1 / a_ii (0 where the diagonal is 0 or missing: the sweeps then
+    leave that row) and the position in ``idx`` of the row's first entry with j >= i
+    (where its strictly lower part ends).
+
+    One serial pass that stops each row at its diagonal (scipy's ``diagonal()`` took
+    0.45 ms at 20k, this 0.23; serial: a parallel kernel costs more to compile than it
+    would save).
+    """
+    inv_diag = np.zeros(n)
+    lower_end = np.empty(n, dtype=np.uint64)
     for i in range(n):
-        for k in range(ptr[i], ptr[i + 1]):
+        end = ptr[row0 + i + 1]
+        lower_end[i] = end
+        for k in range(ptr[row0 + i], end):
             j = idx[k]
             if j >= i:
                 if j == i and val[k] != 0.0:
-                    out[i] = 1.0 / val[k]
+                    inv_diag[i] = 1.0 / val[k]
+                lower_end[i] = k
                 break
-    return out
+    return inv_diag, lower_end
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", fastmath=FASTMATH)
 def _backward_block(ptr, idx, val, row0, inv_diag, b, x, x_old, lo, hi):  # noqa: ANN001, ANN202
-    """The block lo..hi-1 of :func:`_backward_sweep`."""
+    """The block lo..hi-1 of :func:`_backward_sweep` (the row sum in SIMD lanes)."""
     for i in range(hi - 1, lo - 1, -1):
-        s = b[i]
+        s = 0.0
         for k in range(ptr[row0 + i], ptr[row0 + i + 1]):
             j = idx[k]
-            s -= val[k] * (x[j] if lo <= j < hi else x_old[j])
-        x[i] += s * inv_diag[i]
+            s += val[k] * (x[j] if lo <= j < hi else x_old[j])
+        x[i] += (b[i] - s) * inv_diag[i]
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(parallel=True, cache=True, fastmath=FASTMATH)
 def _backward_sweep(ptr, idx, val, row0, inv_diag, b, x, x_old):  # noqa: ANN001, ANN202
     """One backward hybrid Gauss-Seidel sweep on A x = b: Gauss-Seidel inside fixed row
     blocks, last row first, and Jacobi across them, reading ``x_old``, a copy of x from
@@ -230,21 +243,21 @@ def _backward_sweep(ptr, idx, val, row0, inv_diag, b, x, x_old):  # noqa: ANN001
                         min(n, (blk + 1) * BLOCK))
 
 
-@numba.njit(cache=True, inline="always")
-def _forward_block(ptr, idx, val, row0, inv_diag, b, x, lo, hi):  # noqa: ANN001, ANN202
-    """The block lo..hi-1 of :func:`_forward_sweep_from_zero`."""
+@numba.njit(cache=True, inline="always", fastmath=FASTMATH)
+def _forward_block(ptr, idx, val, row0, inv_diag, lower_end, b, x, lo, hi):  # noqa: ANN001, ANN202
+    """The block lo..hi-1 of :func:`_forward_sweep_from_zero`: each row's strictly lower
+    part only (up to ``lower_end``; sorted columns: the rest multiplies zeros), its sum
+    in SIMD lanes."""
     for i in range(lo, hi):
-        s = b[i]
-        for k in range(ptr[row0 + i], ptr[row0 + i + 1]):
+        s = 0.0
+        for k in range(ptr[row0 + i], lower_end[i]):
             j = idx[k]
-            if j >= i:  # sorted columns: the rest of the row multiplies zeros
-                break
-            s -= val[k] * (x[j] if j >= lo else 0.0)
-        x[i] = s * inv_diag[i]
+            s += val[k] * (x[j] if j >= lo else 0.0)
+        x[i] = (b[i] - s) * inv_diag[i]
 
 
-@numba.njit(parallel=True, cache=True)
-def _forward_sweep_from_zero(ptr, idx, val, row0, inv_diag, b, x):  # noqa: ANN001, ANN202
+@numba.njit(parallel=True, cache=True, fastmath=FASTMATH)
+def _forward_sweep_from_zero(ptr, idx, val, row0, inv_diag, lower_end, b, x):  # noqa: ANN001, ANN202
     """One forward hybrid Gauss-Seidel sweep on A x = b from x = 0 (the pre-smoother).
 
     Gauss-Seidel inside fixed row blocks, first row first, Jacobi across them. From
@@ -255,12 +268,12 @@ def _forward_sweep_from_zero(ptr, idx, val, row0, inv_diag, b, x):  # noqa: ANN0
     """
     n = b.shape[0]
     for blk in prange((n + BLOCK - 1) // BLOCK):
-        _forward_block(ptr, idx, val, row0, inv_diag, b, x, blk * BLOCK,
+        _forward_block(ptr, idx, val, row0, inv_diag, lower_end, b, x, blk * BLOCK,
                        min(n, (blk + 1) * BLOCK))
 
 
-@numba.njit(cache=True)
-def _coarse_cycle(a_ptr, a_idx, a_val, a_row, a_inv_diag, p_ptr, p_idx, p_val,  # noqa: ANN001, ANN201
+@numba.njit(cache=True, fastmath=FASTMATH)
+def _coarse_cycle(a_ptr, a_idx, a_val, a_row, a_inv_diag, a_lower_end, p_ptr, p_idx, p_val,  # noqa: ANN001, ANN201
                   p_row, r_ptr, r_idx, r_val, r_row, sizes, offset, coarse_inverse, xs, bs, rs,
                   scratch):
     """Levels 1 .. L-1 of the V-cycle in one serial call: from level 1's right-hand side
@@ -278,8 +291,8 @@ def _coarse_cycle(a_ptr, a_idx, a_val, a_row, a_inv_diag, p_ptr, p_idx, p_val,  
         row0, d0 = a_row[lev - 1], o - base
         b, x, r = bs[o:o + n], xs[o:o + n], rs[o:o + n]
         for lo in range(0, n, BLOCK):
-            _forward_block(a_ptr, a_idx, a_val, row0, a_inv_diag[d0:d0 + n], b, x, lo,
-                           min(n, lo + BLOCK))
+            _forward_block(a_ptr, a_idx, a_val, row0, a_inv_diag[d0:d0 + n],
+                           a_lower_end[d0:d0 + n], b, x, lo, min(n, lo + BLOCK))
         _spmv_rows(a_ptr, a_idx, a_val, row0, x, b, r, _RESIDUAL, 0, n)
         oc, nc = offset[lev + 1], sizes[lev + 1]
         _spmv_rows(r_ptr, r_idx, r_val, r_row[lev], r, r, bs[oc:oc + nc], _SET, 0, nc)
@@ -314,11 +327,11 @@ class _Workspace:
 def _fine(matrix: sp.csr_matrix) -> tuple[np.ndarray, ...]:
     """CSR arrays of ``matrix`` in the kernels' types (unsigned pointers and indices),
     column indices sorted within rows (the zero-guess sweep relies on it), then the
-    inverse diagonal (:func:`_inverse_diagonal_sorted`)."""
+    inverse diagonal and the ends of the rows' lower parts (:func:`_diagonal`)."""
     if not matrix.has_sorted_indices:
         matrix.sort_indices()
     ptr, idx = matrix.indptr.astype(np.uint64), unsigned(matrix.indices)
-    return ptr, idx, matrix.data, _inverse_diagonal_sorted(ptr, idx, matrix.data)
+    return (ptr, idx, matrix.data, *_diagonal(ptr, idx, matrix.data, 0, matrix.shape[0]))
 
 
 def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
@@ -343,20 +356,20 @@ def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
     if h.levels == 1:
         np.dot(h.coarse_inverse, rhs, out=out)
         return
-    ptr, idx, val, inv_diag = fine
+    ptr, idx, val, inv_diag, lower_end = fine
     x, r, b1 = xs[:n], rs[:n], bs[n:n + sizes[1]]
-    _forward_sweep_from_zero(ptr, idx, val, 0, inv_diag, rhs, x)
+    _forward_sweep_from_zero(ptr, idx, val, 0, inv_diag, lower_end, rhs, x)
     _spmv(ptr, idx, val, 0, x, rhs, r, _RESIDUAL)
     _spmv(h.r_ptr, h.r_idx, h.r_val, int(h.r_row[0]), r, r, b1, _SET)
-    _coarse_cycle(h.a_ptr, h.a_idx, h.a_val, h.a_row, h.a_inv_diag, h.p_ptr, h.p_idx,
-                  h.p_val, h.p_row, h.r_ptr, h.r_idx, h.r_val, h.r_row, sizes, offset,
+    _coarse_cycle(h.a_ptr, h.a_idx, h.a_val, h.a_row, h.a_inv_diag, h.a_lower_end, h.p_ptr,
+                  h.p_idx, h.p_val, h.p_row, h.r_ptr, h.r_idx, h.r_val, h.r_row, sizes, offset,
                   h.coarse_inverse, xs, bs, rs, scratch)
     _spmv(h.p_ptr, h.p_idx, h.p_val, int(h.p_row[0]), xs[n:n + sizes[1]], x, x, _ADD)
     _backward_sweep(ptr, idx, val, 0, inv_diag, rhs, x, scratch)
     out[:] = x
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(parallel=True, cache=True, fastmath=FASTMATH)
 def _cg_update(alpha, d, q, x, r):  # noqa: ANN001, ANN202
     """x += alpha d, r -= alpha q; returns r.r (fixed-block sums, like :func:`_dot`)."""
     n = x.shape[0]
