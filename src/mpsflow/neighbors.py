@@ -53,9 +53,28 @@ def squared_distance_rows(a, i, b, j):
 
 
 @njit(cache=True, inline="always")
+def pair_difference(field, i, j):
+    """Components (x, y, z) of f_j - f_i for rows i, j of an (N, d) array, d = 1, 2 or 3
+    (positions, velocities); the components beyond d are 0.
+
+    A fixed number of components, with no loop over the dimension, lets LLVM run the
+    neighbour loops that call it in SIMD lanes (with :data:`mpsflow.compiled.FASTMATH`
+    for their sums). A missing column is read as the last one again, times 0.
+    """
+    last = field.shape[1] - 1
+    second, third = min(1, last), last
+    has_y = 1.0 if last >= 1 else 0.0
+    has_z = 1.0 if last >= 2 else 0.0
+    return (field[j, 0] - field[i, 0], has_y * (field[j, second] - field[i, second]),
+            has_z * (field[j, third] - field[i, third]))
+
+
+@njit(cache=True, inline="always")
 def squared_distance(position, i, j):
-    """|r_j - r_i|^2 of particles i and j (rows of ``position``), in any dimension."""
-    return squared_distance_rows(position, i, position, j)
+    """|r_j - r_i|^2 of particles i and j (rows of a 2D or 3D ``position`` array); the same
+    value, bit for bit, as :func:`squared_distance_rows`."""
+    dx, dy, dz = pair_difference(position, i, j)
+    return dx * dx + dy * dy + dz * dz
 
 
 @njit(cache=True)

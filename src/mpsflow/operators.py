@@ -17,8 +17,9 @@ import itertools
 import numpy as np
 from numba import njit, prange
 
+from .compiled import FASTMATH
 from .kernels import mps_weight, quadratic_dw, quadratic_dw_over_r, quadratic_w
-from .neighbors import squared_distance
+from .neighbors import pair_difference, squared_distance
 from .particles import DUMMY, FLUID
 
 #: Divergence formula codes used by :func:`divergence` (equations.md section 6).
@@ -52,7 +53,7 @@ def lattice_constants(l0: float, re: float, dim: int) -> tuple[float, float]:
     return n0, moment / n0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
 def pnd(position, kind, indptr, indices, re):
     """Particle number density n_i = sum_{j != i} w(r_ij) (section 3); all kinds count as j."""
     n = position.shape[0]
@@ -62,15 +63,12 @@ def pnd(position, kind, indptr, indices, re):
             continue
         s = 0.0
         for p in range(indptr[i], indptr[i + 1]):
-            j = indices[p]
-            r2 = squared_distance(position, i, j)
-            if r2 < re * re:  # about half the list lies beyond r_e: skip its square roots
-                s += mps_weight(r2, re)
+            s += mps_weight(squared_distance(position, i, indices[p]), re)
         out[i] = s
     return out
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
 def sph_density(position, kind, indptr, indices, h, alpha, mass):
     """SPH summation density rho_i = sum_j m W_ij incl. the self term (section 4).
 
@@ -85,15 +83,13 @@ def sph_density(position, kind, indptr, indices, h, alpha, mass):
         s = w0
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
-            if kind[j] == DUMMY:
-                continue
-            r2 = squared_distance(position, i, j)
-            s += quadratic_w(np.sqrt(r2), h, alpha)
+            w = quadratic_w(np.sqrt(squared_distance(position, i, j)), h, alpha)
+            s += 0.0 if kind[j] == DUMMY else w  # a select: the loop runs in SIMD lanes
         out[i] = mass * s
     return out
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
 def divergence(position, velocity, kind, density, indptr, indices, h, alpha, mass, formula):
     """Velocity divergence D_i by BDAF, DDAF or SDAF (section 6, the paper's eqs. 28, 32, 36).
 
@@ -102,36 +98,31 @@ def divergence(position, velocity, kind, density, indptr, indices, h, alpha, mas
     * SDAF: D_i = rho_i sum_j m (u_i/rho_i^2 + u_j/rho_j^2) . grad_i W_ij
 
     Neighbours j are fluid and wall particles (walls carry u = 0); dummy rows are 0.
-    With grad_i W_ij = (W'/r) r_ij each pair term is (W'/r) times a dot product
-    with r_ij = r_i - r_j; the formula is chosen outside the dimension loop.
+    With grad_i W_ij = (W'/r) r_ij each pair term is (W'/r) (c_j u_j + c_i u_i) . r_ij
+    with r_ij = r_i - r_j and the formula's weights: BDAF c_j = 1/rho_j, c_i = 0;
+    DDAF c_j = 1, c_i = -1; SDAF c_j = 1/rho_j^2, c_i = 1/rho_i^2. The weights are
+    selected, not branched on, so that the pair loop runs in SIMD lanes.
     """
     n, d = position.shape
     out = np.zeros(n)
+    bdaf, ddaf = formula == BDAF, formula == DDAF
+    cy, cz = min(1, d - 1), d - 1  # velocity columns read for y, z (times 0 where d is less)
     for i in prange(n):
         if kind[i] == DUMMY:
             continue
         rho_i = density[i]
+        c_i = 0.0 if bdaf else (-1.0 if ddaf else 1.0 / (rho_i * rho_i))
+        ui, vi, wi = velocity[i, 0], velocity[i, cy], velocity[i, cz]
         s = 0.0
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
-            if kind[j] == DUMMY:
-                continue
-            r2 = squared_distance(position, i, j)
-            dot = 0.0
-            if formula == BDAF:
-                for k in range(d):
-                    dot += velocity[j, k] * (position[i, k] - position[j, k])
-                dot /= density[j]
-            elif formula == DDAF:
-                for k in range(d):
-                    dot += (velocity[j, k] - velocity[i, k]) * (position[i, k] - position[j, k])
-            else:
-                a = 1.0 / (rho_i * rho_i)
-                b = 1.0 / (density[j] * density[j])
-                for k in range(d):
-                    dot += (velocity[i, k] * a + velocity[j, k] * b) * (
-                        position[i, k] - position[j, k])
-            s += quadratic_dw_over_r(np.sqrt(r2), h, alpha) * dot
+            rho_j = density[j]
+            c_j = 1.0 / rho_j if bdaf else (1.0 if ddaf else 1.0 / (rho_j * rho_j))
+            dx, dy, dz = pair_difference(position, j, i)  # r_ij = r_i - r_j
+            dot = ((c_j * velocity[j, 0] + c_i * ui) * dx + (c_j * velocity[j, cy] + c_i * vi) * dy
+                   + (c_j * velocity[j, cz] + c_i * wi) * dz)
+            term = quadratic_dw_over_r(np.sqrt(dx * dx + dy * dy + dz * dz), h, alpha) * dot
+            s += 0.0 if kind[j] == DUMMY else term
         s *= mass
         if formula == BDAF:
             out[i] = s
@@ -153,7 +144,7 @@ def sph_laplacian_weight(r, h, alpha, eta):
     return -2.0 * r * quadratic_dw(r, h, alpha) / (r * r + eta * eta)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
 def sph_laplacian(position, field, kind, indptr, indices, h, alpha, eta, volume):
     """SPH (Morris / Cummins-Rudman) Laplacian of a scalar field (section 5, the paper's eq. 12).
 
@@ -179,14 +170,16 @@ def sph_laplacian(position, field, kind, indptr, indices, h, alpha, eta, volume)
     return out
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
 def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
     """MPS Laplacian <lap phi>_i = 2d/(lambda n0) sum_j (phi_j - phi_i) w_ij (section 3).
 
     ``field`` has shape (N, m), m <= 3: each column is differentiated
     independently (a velocity field gives the viscous term). All kinds are
     neighbours (walls and dummies carry their own, zero, velocity); only fluid
-    rows are computed. The sums run in scalar accumulators (one per column).
+    rows are computed. The sums run in scalar accumulators (one per column; the
+    columns beyond the field's read its last one again, and are not stored), so that
+    the pair loop runs in SIMD lanes.
     """
     n, d = position.shape
     m = field.shape[1]
@@ -194,6 +187,7 @@ def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
         raise ValueError("mps_laplacian: at most 3 field components")
     out = np.zeros((n, m))
     c = 2.0 * d / (lam * n0)
+    c1, c2 = min(1, m - 1), m - 1
     for i in prange(n):
         if kind[i] != FLUID:
             continue
@@ -206,10 +200,8 @@ def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
             w = mps_weight(squared_distance(position, i, j), re)
             wsum += w
             s0 += w * field[j, 0]  # sum_j w_ij phi_j first
-            if m > 1:
-                s1 += w * field[j, 1]
-            if m > 2:
-                s2 += w * field[j, 2]
+            s1 += w * field[j, c1]
+            s2 += w * field[j, c2]
         out[i, 0] = c * (s0 - wsum * field[i, 0])
         if m > 1:
             out[i, 1] = c * (s1 - wsum * field[i, 1])
@@ -218,13 +210,16 @@ def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
     return out
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
 def mps_gradient(position, pressure, kind, indptr, indices, re, n0):
     """MPS pressure gradient with p_hat = min (section 3; Koshizuka, Nobe & Oka 1998).
 
     <grad p>_i = (d/n0) sum_j (p_j - p_hat_i)(r_j - r_i) w_ij / |r_j - r_i|^2, with
     p_hat_i = min(p_i, min_j p_j) over the neighbours within r_e. Fluid and
     wall neighbours (dummies excluded); only fluid rows are computed.
+
+    Both passes over the neighbours select instead of branching, so that they run in
+    SIMD lanes.
     """
     n, d = position.shape
     out = np.zeros((n, d))
@@ -234,26 +229,30 @@ def mps_gradient(position, pressure, kind, indptr, indices, re, n0):
         p_hat = pressure[i]
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
-            if kind[j] == DUMMY:
-                continue
-            if pressure[j] < p_hat and squared_distance(position, i, j) < re * re:
-                p_hat = pressure[j]
+            counts = kind[j] != DUMMY and squared_distance(position, i, j) < re * re
+            p_hat = min(p_hat, pressure[j] if counts else p_hat)
+        gx = 0.0
+        gy = 0.0
+        gz = 0.0
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
-            if kind[j] == DUMMY:
-                continue
-            r2 = squared_distance(position, i, j)
-            if r2 >= re * re or r2 == 0.0:  # w = 0; about half the list lies beyond r_e
-                continue
-            f = (pressure[j] - p_hat) * mps_weight(r2, re) / r2
-            for k in range(d):
-                out[i, k] += f * (position[j, k] - position[i, k])
-        for k in range(d):
-            out[i, k] *= d / n0
+            dx, dy, dz = pair_difference(position, i, j)
+            r2 = dx * dx + dy * dy + dz * dz
+            w = mps_weight(r2, re)  # 0 beyond r_e and at r = 0
+            f = (pressure[j] - p_hat) * w / (r2 if w != 0.0 else 1.0)
+            f = 0.0 if kind[j] == DUMMY else f
+            gx += f * dx
+            gy += f * dy
+            gz += f * dz
+        out[i, 0] = gx * (d / n0)
+        if d > 1:
+            out[i, 1] = gy * (d / n0)
+        if d > 2:
+            out[i, 2] = gz * (d / n0)
     return out
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
 def sph_gradient(position, field, kind, density, indptr, indices, h, alpha, mass, form):
     """SPH gradient of a scalar field (section 6, "discrete adjoints"); fluid rows only.
 
@@ -283,7 +282,7 @@ def sph_gradient(position, field, kind, density, indptr, indices, h, alpha, mass
     return out
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
 def collision(position, velocity, kind, indptr, indices, distance, restitution, dt):
     """Collision model of MPS-Basic (section 3) on fluid-fluid and fluid-wall pairs.
 
