@@ -16,9 +16,11 @@ diagonal. The matrix is symmetric, has non-positive off-diagonals and is
 diagonally dominant: an SPD M-matrix, solved by CG.
 
 Rows are assembled directly in CSR form by compiled code: one pass, parallel
-over rows, writes each row into slots sized by its neighbour count; a serial
-pass moves the used part of the slots down in place and the arrays are shrunk
-to the entries (no second copy of the matrix); column indices are sorted.
+over rows and SIMD over each row's pairs, writes every pair's coefficient into
+slots sized by the row's neighbour count and sums the diagonal; a serial pass
+moves each row's kept entries down to its CSR place in place, inserting the
+diagonal, and the arrays are shrunk to the entries (no second copy of the
+matrix); column indices are sorted.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit, prange
 
+from ..compiled import FASTMATH
 from ..kernels import mps_weight
 from ..neighbors import squared_distance, unsigned
 from ..operators import sph_laplacian_weight
@@ -54,65 +57,76 @@ _ROLE_DIRICHLET: int = -1  # a free-surface particle: p = 0
 _ROLE_DUMMY: int = -2  # not part of the Laplacian
 
 
-@njit(cache=True, parallel=True)
-def _fill_rows(position, role, rows, indptr, indices, laplacian, h, alpha, eta, volume, re,
-               c_mps, diag_extra, slot_ptr, cols, vals, counts, dirichlet_sum):
-    """Write each row into its slots slot_ptr[r]:slot_ptr[r+1] (room for every pair + diagonal).
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
+def _pair_coefficients(position, role, rows, indptr, indices, laplacian, h, alpha, eta, volume,
+                       re, c_mps, diag_extra, slot_ptr, vals, counts, diagonal, dirichlet_sum):
+    """First pass of the assembly, parallel over rows, each row's pairs in SIMD lanes.
 
-    ``role[j]`` is j's unknown index, or _ROLE_DIRICHLET / _ROLE_DUMMY: one load per
-    neighbour decides how it enters the row.
+    Row r (particle i = rows[r]) has the slots slot_ptr[r] .. slot_ptr[r+1]-1, one
+    more than its pairs. Pair k's coefficient a_ij (0 for a dummy neighbour or a value
+    that is not positive, NaN included) goes to slot slot_ptr[r] + 1 + k. The row's
+    diagonal d = diag_extra + sum_j a_ij, the part of it that couples to Dirichlet
+    values (surface neighbours; all of it for a surface row) and the number of
+    entries the row keeps (its diagonal and one per unknown neighbour) are summed on
+    the way. ``role[j]`` is j's unknown index, or _ROLE_DIRICHLET / _ROLE_DUMMY.
     """
     nrow = rows.shape[0]
     for r in prange(nrow):
         i = rows[r]
         own_dirichlet = role[i] == _ROLE_DIRICHLET
-        pos = slot_ptr[r]
-        diag_pos = -1
+        q = slot_ptr[r] + 1
         diag = diag_extra
         boundary = 0.0
+        kept = 1
         for p in range(indptr[i], indptr[i + 1]):
-            j = indices[p]
-            uj = role[j]
-            if uj == _ROLE_DUMMY:
-                continue
-            r2 = squared_distance(position, i, j)
-            a = _pair_coefficient(r2, laplacian, h, alpha, eta, volume, re, c_mps)
-            if not a > 0.0:  # NaN included
-                continue
+            uj = role[indices[p]]
+            a = _pair_coefficient(squared_distance(position, i, indices[p]), laplacian, h,
+                                  alpha, eta, volume, re, c_mps)
+            a = a if (a > 0.0 and uj != _ROLE_DUMMY) else 0.0
+            vals[q] = a
+            q += 1
             diag += a
-            if uj < 0 or own_dirichlet:
-                boundary += a
-                continue
-            if diag_pos < 0 and uj > r:
-                diag_pos = pos
-                pos += 1
-            cols[pos] = uj
-            vals[pos] = -a
-            pos += 1
-        if diag_pos < 0:
-            diag_pos = pos
-            pos += 1
+            boundary += a if (uj < 0 or own_dirichlet) else 0.0
+            kept += 1 if (a > 0.0 and uj >= 0 and not own_dirichlet) else 0
         if own_dirichlet and not diag > 0.0:
             diag = 1.0  # a lone surface particle with no compressibility term
-        cols[diag_pos] = r
-        vals[diag_pos] = diag
+        diagonal[r] = diag
         dirichlet_sum[r] = boundary
-        counts[r] = pos - slot_ptr[r]
+        counts[r] = kept
 
 
 @njit(cache=True)
-def _compact(slot_ptr, row_ptr, cols, vals):
-    """Move the used part of every row's slots down to its CSR position, in place.
+def _write_rows(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, cols, vals):
+    """Second pass, serial in row order: row r's kept entries (unknown neighbours with
+    a_ij > 0, as -a_ij, and the diagonal at its sorted place) move from its slots to
+    their CSR positions row_ptr[r] .. row_ptr[r+1]-1, in place.
 
-    Serial in row order: a row's destination never lies past its source, so no
-    entry is overwritten before it is moved.
+    A row's CSR position never lies past its slots, and every entry is read before
+    anything is written over it, so no coefficient is lost.
     """
-    for r in range(row_ptr.shape[0] - 1):
-        src = slot_ptr[r]
-        for q in range(row_ptr[r], row_ptr[r + 1]):
-            cols[q] = cols[src]
-            vals[q] = vals[src]
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        own_dirichlet = role[i] == _ROLE_DIRICHLET
+        q = row_ptr[r]
+        src = slot_ptr[r] + 1
+        diagonal_written = False
+        for p in range(indptr[i], indptr[i + 1]):
+            uj = role[indices[p]]
+            a = vals[src]
             src += 1
+            if own_dirichlet or uj < 0 or not a > 0.0:
+                continue
+            if not diagonal_written and uj > r:
+                cols[q] = r
+                vals[q] = diagonal[r]
+                q += 1
+                diagonal_written = True
+            cols[q] = uj
+            vals[q] = -a
+            q += 1
+        if not diagonal_written:
+            cols[q] = r
+            vals[q] = diagonal[r]
 
 
 @njit(cache=True)
@@ -194,17 +208,19 @@ def assemble_ppe(
     role = np.full(kind.shape[0], _ROLE_DUMMY, dtype=np.int32)
     role[rows] = np.arange(rows.shape[0], dtype=np.int32)
     role[dirichlet] = _ROLE_DIRICHLET
-    args = (position, role, rows, indptr, indices, code, h, alpha, eta, volume, re_lap, c_mps)
     slot_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
     np.cumsum(indptr[rows + 1] - indptr[rows] + 1, out=slot_ptr[1:])
     cols = np.empty(slot_ptr[-1], dtype=np.int32)
     vals = np.empty(slot_ptr[-1])
     counts = np.empty(rows.shape[0], dtype=np.int64)
-    dirichlet_sum = np.zeros(rows.shape[0])
-    _fill_rows(*args, compressibility_diagonal, slot_ptr, cols, vals, counts, dirichlet_sum)
+    diagonal = np.empty(rows.shape[0])
+    dirichlet_sum = np.empty(rows.shape[0])
+    _pair_coefficients(position, role, rows, indptr, indices, code, h, alpha, eta, volume,
+                       re_lap, c_mps, compressibility_diagonal, slot_ptr, vals, counts, diagonal,
+                       dirichlet_sum)
     row_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
     np.cumsum(counts, out=row_ptr[1:])
-    _compact(slot_ptr, row_ptr, cols, vals)
+    _write_rows(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, cols, vals)
     cols.resize(row_ptr[-1], refcheck=False)  # shrink in place: the tail goes back to the OS
     vals.resize(row_ptr[-1], refcheck=False)
     m = rows.shape[0]
