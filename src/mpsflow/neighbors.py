@@ -132,62 +132,85 @@ def _keep(sub_indices, q, end, j, inside):
 
 
 @njit(cache=True, inline="always")
-def _neighbour_cell(position, i, lower, cell_size, shape, offsets, o):
-    """Index of the cell at ``offsets[o]`` from particle i's cell, or -1 off the grid
-    (particles outside the grid belong to its boundary cells)."""
-    c = 0
-    stride = 1
-    for k in range(position.shape[1]):
-        ck = min(max(int((position[i, k] - lower[k]) / cell_size), 0), shape[k] - 1)
-        ck += offsets[o, k]
-        if ck < 0 or ck >= shape[k]:
-            return -1
-        c += ck * stride
-        stride *= shape[k]
-    return c
+def _neighbour_cells(c, shape, offsets, cell_start, cell_particles, cells):
+    """Write to ``cells`` the non-empty cells at the 3^d offsets from cell c (those on
+    the grid), ordered by their first particle; return how many there are.
+
+    A cell's particles are listed in increasing index (the binning is a stable
+    counting sort), so once the particles are sorted along the Z-curve of these cells
+    (:meth:`NeighborList.search_order`) every cell holds a contiguous index range and
+    the candidates come in increasing order: a row needs no sorting, and little as the
+    particles drift from that order between sorts.
+    """
+    count = 0
+    for o in range(offsets.shape[0]):
+        nc = 0
+        stride = 1
+        rest = np.int64(c)  # c may be a parallel loop index (unsigned)
+        off_grid = False
+        for k in range(shape.shape[0]):
+            ck = rest % shape[k] + offsets[o, k]
+            rest //= shape[k]
+            off_grid = off_grid or ck < 0 or ck >= shape[k]
+            nc += ck * stride
+            stride *= shape[k]
+        if off_grid or cell_start[nc] == cell_start[nc + 1]:
+            continue
+        first = cell_particles[cell_start[nc]]
+        q = count
+        while q > 0 and cell_particles[cell_start[cells[q - 1]]] > first:
+            cells[q] = cells[q - 1]
+            q -= 1
+        cells[q] = nc
+        count += 1
+    return count
 
 
 @njit(cache=True, parallel=True)
-def _count_pairs(position, lower, cell_size, shape, offsets, cell_start, cell_particles, r2max):
-    """Pairs per particle within sqrt(r2max), counted by compares, not jumps (about a
-    third of the candidates of the 3^d cells are inside, at unpredictable places once
-    the particles are disordered)."""
+def _count_pairs(position, shape, offsets, cell_start, cell_particles, r2max):
+    """Pairs per particle within sqrt(r2max), cell by cell (the particles of a cell share
+    their candidates), counted by compares, not jumps (about a third of the candidates
+    of the 3^d cells are inside, at unpredictable places once the particles are
+    disordered)."""
     n = position.shape[0]
     counts = np.zeros(n, dtype=np.int64)
-    for i in prange(n):
-        count = 0
-        for o in range(offsets.shape[0]):
-            c = _neighbour_cell(position, i, lower, cell_size, shape, offsets, o)
-            if c < 0:
-                continue
-            for s in range(cell_start[c], cell_start[c + 1]):
-                j = cell_particles[s]
-                count += (squared_distance(position, i, j) < r2max) and j != i
-        counts[i] = count
+    for c in prange(cell_start.shape[0] - 1):
+        if cell_start[c] == cell_start[c + 1]:
+            continue
+        cells = np.empty(offsets.shape[0], dtype=np.int64)
+        m = _neighbour_cells(c, shape, offsets, cell_start, cell_particles, cells)
+        for s in range(cell_start[c], cell_start[c + 1]):
+            i = cell_particles[s]
+            count = 0
+            for t in range(m):
+                for s2 in range(cell_start[cells[t]], cell_start[cells[t] + 1]):
+                    j = cell_particles[s2]
+                    count += (squared_distance(position, i, j) < r2max) and j != i
+            counts[i] = count
     return counts
 
 
 @njit(cache=True, parallel=True)
-def _fill_pairs(
-    position, lower, cell_size, shape, offsets, cell_start, cell_particles, r2max, indptr, indices
-):
-    """Write each particle's pairs to its row, then sort the row. Every candidate is
-    written at the row's cursor, which advances only for a pair (no jump); a full row
-    takes no more writes."""
-    n = position.shape[0]
-    for i in prange(n):
-        pos = indptr[i]
-        end = indptr[i + 1]
-        for o in range(offsets.shape[0]):
-            c = _neighbour_cell(position, i, lower, cell_size, shape, offsets, o)
-            if c < 0:
-                continue
-            for s in range(cell_start[c], cell_start[c + 1]):
-                j = cell_particles[s]
-                pos = _keep(indices, pos, end, j,
-                            (squared_distance(position, i, j) < r2max) and j != i)
-        # sort the row so that every operator visits neighbours in the same order
-        _insertion_sort(indices, indptr[i], indptr[i + 1])
+def _fill_pairs(position, shape, offsets, cell_start, cell_particles, r2max, indptr, indices):
+    """Write each particle's pairs to its row, cell by cell, then sort the row (little
+    to do: see :func:`_neighbour_cells`). Every candidate is written at the row's
+    cursor, which advances only for a pair (no jump); a full row takes no more writes."""
+    for c in prange(cell_start.shape[0] - 1):
+        if cell_start[c] == cell_start[c + 1]:
+            continue
+        cells = np.empty(offsets.shape[0], dtype=np.int64)
+        m = _neighbour_cells(c, shape, offsets, cell_start, cell_particles, cells)
+        for s in range(cell_start[c], cell_start[c + 1]):
+            i = cell_particles[s]
+            pos = indptr[i]
+            end = indptr[i + 1]
+            for t in range(m):
+                for s2 in range(cell_start[cells[t]], cell_start[cells[t] + 1]):
+                    j = cell_particles[s2]
+                    pos = _keep(indices, pos, end, j,
+                                (squared_distance(position, i, j) < r2max) and j != i)
+            # sorted rows: every operator visits neighbours in the same order
+            _insertion_sort(indices, indptr[i], indptr[i + 1])
 
 
 @njit(cache=True, parallel=True)
@@ -330,26 +353,25 @@ def find_pairs(position: np.ndarray, radius: float,
     _, cell_start, cell_particles = _bin_particles(position, lower, cell, shape)
     offsets = _cell_offsets(dim)
     r2max = radius * radius
-    counts = _count_pairs(
-        position, lower, cell, shape, offsets, cell_start, cell_particles, r2max
-    )
+    counts = _count_pairs(position, shape, offsets, cell_start, cell_particles, r2max)
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(counts, out=indptr[1:])
     indices = np.empty(indptr[-1], dtype=np.int32)  # 4 bytes per pair (N < 2^31)
-    _fill_pairs(
-        position, lower, cell, shape, offsets, cell_start, cell_particles, r2max, indptr, indices
-    )
+    _fill_pairs(position, shape, offsets, cell_start, cell_particles, r2max, indptr, indices)
     return unsigned(indptr), unsigned(indices)
 
 
-def morton_order(position: np.ndarray, cell: float) -> np.ndarray:
-    """Permutation that sorts particles along a Z-order (Morton) curve of cells of edge ``cell``.
+def morton_order(position: np.ndarray, cell: float, lower: np.ndarray | None = None
+                 ) -> np.ndarray:
+    """Permutation that sorts particles along a Z-order (Morton) curve of cells of edge ``cell``
+    whose grid starts at ``lower`` (default: the particles' lower corner; particles below
+    it fall into the first cells).
 
     Sorting particles this way keeps neighbours close in memory, which makes
     every neighbour loop cache-friendly.
     """
-    lower = position.min(axis=0)
-    coords = np.floor((position - lower) / cell).astype(np.uint64)
+    lower = position.min(axis=0) if lower is None else lower
+    coords = np.maximum(np.floor((position - lower) / cell), 0.0).astype(np.uint64)
     code = np.zeros(position.shape[0], dtype=np.uint64)
     dim = position.shape[1]
     bits = 21 if dim == 3 else 31
@@ -434,6 +456,14 @@ class NeighborList:
         if radius > self.radius:
             raise ValueError(f"radius {radius} exceeds the neighbour list's {self.radius}")
         return self.indptr, self.indices
+
+    def search_order(self, position: np.ndarray) -> np.ndarray:
+        """Permutation sorting the particles along the Z-curve of this list's search cells
+        (edge radius + skin, the grid :func:`find_pairs` uses at ``position``): then every
+        cell holds a contiguous range of indices, which keeps neighbours close in memory
+        and lets the search emit sorted rows (see :func:`_neighbour_cells`)."""
+        lower, cell, _ = _grid(position, self.radius + self.skin, self.bounds)
+        return morton_order(position, cell, lower)
 
     def is_valid_for(self, position: np.ndarray) -> bool:
         """True when no particle moved more than skin/2 since the build (same particle set)."""

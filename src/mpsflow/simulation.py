@@ -34,7 +34,7 @@ from . import checkpoint as _checkpoint
 from .config import CaseConfig, ConfigError, apply_overrides, load_toml, to_dict, validate_config
 from .health import DT_MIN_FRACTION, HealthMonitor, SimulationError
 from .integrator import PHASES, PhaseTimer, Scheme, StepInfo, advance, make_solver, outside_fluid
-from .neighbors import NeighborList, NonFinitePositionError, morton_order
+from .neighbors import NeighborList, NonFinitePositionError
 from .particles import DUMMY, FLUID, WALL, ParticleState
 from .probes import HeightGauge, ProbeRecorder, Sensor
 
@@ -359,10 +359,11 @@ class Simulation:
         return self._step(dt, None)
 
     def sort_particles(self) -> None:
-        """Reorder the particles along a Morton curve of l0 cells (as a neighbour loop walks
-        the particles, it then touches nearby memory); the pair lists are searched again."""
+        """Reorder the particles along the Z-curve of the neighbour search's cells (as a
+        neighbour loop walks the particles, it then touches nearby memory, and the search
+        emits sorted rows); the pair lists are searched again."""
         with self.timer.phase("neighbours"):
-            self.state.keep(morton_order(self.state.position, self.spacing))
+            self.state.keep(self.nlist.search_order(self.state.position))
             self.nlist.rebuild(self.state.position)
             self.solver.reset()
 
