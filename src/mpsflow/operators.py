@@ -106,21 +106,22 @@ def divergence(position, velocity, kind, density, indptr, indices, h, alpha, mas
     n, d = position.shape
     out = np.zeros(n)
     bdaf, ddaf = formula == BDAF, formula == DDAF
-    cy, cz = min(1, d - 1), d - 1  # velocity columns read for y, z (times 0 where d is less)
     for i in prange(n):
         if kind[i] == DUMMY:
             continue
         rho_i = density[i]
         c_i = 0.0 if bdaf else (-1.0 if ddaf else 1.0 / (rho_i * rho_i))
-        ui, vi, wi = velocity[i, 0], velocity[i, cy], velocity[i, cz]
         s = 0.0
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
             rho_j = density[j]
             c_j = 1.0 / rho_j if bdaf else (1.0 if ddaf else 1.0 / (rho_j * rho_j))
             dx, dy, dz = pair_difference(position, j, i)  # r_ij = r_i - r_j
-            dot = ((c_j * velocity[j, 0] + c_i * ui) * dx + (c_j * velocity[j, cy] + c_i * vi) * dy
-                   + (c_j * velocity[j, cz] + c_i * wi) * dz)
+            dot = (c_j * velocity[j, 0] + c_i * velocity[i, 0]) * dx
+            if d > 1:  # tests that do not change in the loop (see pair_difference)
+                dot += (c_j * velocity[j, 1] + c_i * velocity[i, 1]) * dy
+            if d > 2:
+                dot += (c_j * velocity[j, 2] + c_i * velocity[i, 2]) * dz
             term = quadratic_dw_over_r(np.sqrt(dx * dx + dy * dy + dz * dz), h, alpha) * dot
             s += 0.0 if kind[j] == DUMMY else term
         s *= mass
@@ -177,9 +178,8 @@ def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
     ``field`` has shape (N, m), m <= 3: each column is differentiated
     independently (a velocity field gives the viscous term). All kinds are
     neighbours (walls and dummies carry their own, zero, velocity); only fluid
-    rows are computed. The sums run in scalar accumulators (one per column; the
-    columns beyond the field's read its last one again, and are not stored), so that
-    the pair loop runs in SIMD lanes.
+    rows are computed. The sums run in scalar accumulators (one per column, behind
+    tests that do not change in the loop), so that the pair loop runs in SIMD lanes.
     """
     n, d = position.shape
     m = field.shape[1]
@@ -187,7 +187,6 @@ def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
         raise ValueError("mps_laplacian: at most 3 field components")
     out = np.zeros((n, m))
     c = 2.0 * d / (lam * n0)
-    c1, c2 = min(1, m - 1), m - 1
     for i in prange(n):
         if kind[i] != FLUID:
             continue
@@ -200,8 +199,10 @@ def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
             w = mps_weight(squared_distance(position, i, j), re)
             wsum += w
             s0 += w * field[j, 0]  # sum_j w_ij phi_j first
-            s1 += w * field[j, c1]
-            s2 += w * field[j, c2]
+            if m > 1:
+                s1 += w * field[j, 1]
+            if m > 2:
+                s2 += w * field[j, 2]
         out[i, 0] = c * (s0 - wsum * field[i, 0])
         if m > 1:
             out[i, 1] = c * (s1 - wsum * field[i, 1])
