@@ -78,6 +78,28 @@ def test_one_and_two_threads_agree() -> None:
     assert all(v == 0.0 for v in diff.values()), diff
 
 
+REPEAT_SCRIPT = """
+import json, numpy as np
+from mpsflow import cases
+runs = []
+for _ in range(2):
+    sim = cases.hydrostatic(source="pnd", spacing=0.02, end_time=0.05)
+    sim.run()
+    runs.append(sim.state.pressure.copy())
+print(json.dumps(float(np.max(np.abs(runs[0] - runs[1])))))
+"""
+
+
+def test_a_process_first_run_matches_its_later_runs() -> None:
+    # Nothing may carry over from one run to the next in a process: the first AMG build
+    # of a process ran its coarsest pseudo-inverse with multi-threaded BLAS, later ones
+    # single-threaded, so the first run differed by round-off (and the PND source's
+    # hydrostatic mean by 15 %). A fresh child process, so that this run is its first.
+    done = subprocess.run([sys.executable, "-c", REPEAT_SCRIPT], capture_output=True, text=True,
+                          timeout=600, check=True)
+    assert json.loads(done.stdout.strip().splitlines()[-1]) == 0.0
+
+
 def test_bench_command_reports_throughput_and_phases(tmp_path: Path) -> None:
     from click.testing import CliRunner
 

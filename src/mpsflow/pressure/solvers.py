@@ -165,6 +165,10 @@ class PPESolver:
                 or self._matrix.shape != matrix.shape or self._age >= self.reuse_steps)
 
     def _build(self, matrix: sp.csr_matrix) -> None:
+        # BLAS single-threaded before the first build too: the coarsest level's
+        # pseudo-inverse (LAPACK) rounds differently with more threads, and the first
+        # build of a process must match every later one (reproducible runs)
+        limit_blas_threads()
         self._matrix, self._hierarchy = matrix, None  # the old one goes before the new one comes
         self._hierarchy = build_hierarchy(matrix)
         self._age = 0
