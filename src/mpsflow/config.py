@@ -139,8 +139,8 @@ class Numerics(_Model):
     pnd_radius: float = Field(2.1, ge=1.2, le=5.0, description="r_e of PND and gradient (l0)")
     laplacian_radius: float = Field(4.0, ge=1.2, le=6.0, description="r_e of MPS Laplacian (l0)")
     sort_interval: int = Field(
-        100, ge=0, description="steps between re-sorting the particles along a Morton curve "
-        "(memory locality of neighbour loops); 0: never")
+        100, ge=0, description="steps between re-sorting the particles along the Z-curve of the "
+        "neighbour search's cells (memory locality of neighbour loops); 0: never")
     surface_threshold: float = Field(0.97, gt=0, lt=1, description="beta: surface if n < beta n0")
     collision: bool = Field(True, description="apply the collision model")
     collision_distance: float = Field(0.5, gt=0, lt=1, description="collision distance (l0)")
