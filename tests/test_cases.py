@@ -17,15 +17,17 @@ from mpsflow.cases.hydrostatic import PROBE_P, exact_pressure
 from mpsflow.particles import FLUID
 
 HYDROSTATIC_SPACING = 0.02
-HYDROSTATIC_END = 1.0
+#: End of the hydrostatic runs per source; the PND source's mean needs a longer window
+#: (see HYDROSTATIC_BOUND).
+HYDROSTATIC_END = {"pnd": 2.0, "bdaf": 1.0, "ddaf": 1.0, "sdaf": 1.0}
 #: Bounds on |mean(p_P) - exact| / exact per source term. The issue asks for 5 % (10 % for
 #: sdaf); these are what this implementation reliably achieves at l0 = 20 mm, t = 0.2-1.0 s.
 #: The PND source's series is noise of 83-93 % of its mean (std 3400-3900 Pa against
-#: 4140 Pa), so the 0.8 s mean itself scatters: six round-off-level variants of one code
-#: (AMG or Jacobi, sorting every 0, 50 or 100 steps, rtol 1e-9, skin 0.4 l0) gave errors
-#: from -10.9 % to +9.6 % (the standard error of 401 samples, were they independent, is
-#: 4 %); its bound is 15 %.
-HYDROSTATIC_BOUND = {"pnd": 0.15, "bdaf": 0.02, "ddaf": 0.02, "sdaf": 0.04}
+#: 4140 Pa), so its time mean itself scatters with round-off: six round-off-level variants
+#: of one code (AMG or Jacobi, sorting every 0, 50 or 100 steps, rtol 1e-9, skin 0.4 l0)
+#: gave errors from -10.9 % to +9.6 % over t = 0.2-1.0 s, and from -4.5 % to +4.4 % over
+#: t = 0.2-2.0 s; so it runs to 2 s, with a bound of 10 %.
+HYDROSTATIC_BOUND = {"pnd": 0.10, "bdaf": 0.02, "ddaf": 0.02, "sdaf": 0.04}
 
 
 def fluid_inside_tank(sim: cases.Simulation) -> bool:
@@ -46,7 +48,8 @@ def fluid_inside_tank(sim: cases.Simulation) -> bool:
 @pytest.fixture(scope="module", params=sorted(HYDROSTATIC_BOUND))
 def hydrostatic_run(request: pytest.FixtureRequest) -> tuple[str, cases.Simulation, dict]:
     sim = cases.hydrostatic(source=request.param, spacing=HYDROSTATIC_SPACING,
-                            end_time=HYDROSTATIC_END, output__probe_interval=0.002)
+                            end_time=HYDROSTATIC_END[request.param],
+                            output__probe_interval=0.002)
     result = sim.run()
     return request.param, sim, result.probes
 

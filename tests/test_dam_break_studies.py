@@ -186,9 +186,11 @@ def test_zhou_reduced_study_probes_are_physical(tmp_path: Path) -> None:
         assert 0.01 < h.max() < 0.6, gauge  # the surge passes, below the initial column
     table = read_csv(tmp_path / "table_zhou.csv")
     assert 1.8 < table["front_arrival_tstar"][0] < 3.0  # Ritter's inviscid front: 1.7
-    # At l0 = 20 mm a particle reaching the first wall layer's centre line is a round-off-
-    # level event: the code of commit d76f392 (pure round-off changes) had one particle
-    # 7 micrometres (0.04 % of l0) beyond it at t = 0.796 s; nine other round-off variants
-    # of the same code (Verlet skin 0.4-0.55 l0, sorting every 0-101 steps, rtol 5e-9 or
-    # 1e-9) and ten of the code before it had none. So at most one, and none lost.
+    # Loosened from "none" (session of 2026-12-15, fifth): at l0 = 20 mm a particle reaching
+    # the first wall layer's centre line is a round-off-level event. The code of commit
+    # d76f392 (pure round-off changes) had one particle 7 micrometres (0.04 % of l0) beyond
+    # it at t = 0.796 s; nine other round-off variants of the same code (Verlet skin
+    # 0.4-0.55 l0, sorting every 0-101 steps, rtol 5e-9 or 1e-9) and ten of the code before
+    # it had none. The wall treatment at this resolution is marginal; until it is made
+    # robust: at most one, and none lost.
     assert table["through_wall"][0] <= 1 and table["lost"][0] == 0
