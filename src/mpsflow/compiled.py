@@ -9,8 +9,9 @@ zeros are kept. A row's sum still has one fixed order for a given machine, so
 results stay independent of the thread count; they change by round-off
 (a few 1e-16 relative) against a term-by-term sum.
 
-Measured on the flowing 20k dam break (one thread): viscous Laplacian 4.0 ->
-1.7 ms, PPE matrix-vector product 0.27 -> 0.19 ms.
+Measured on the flowing 20k dam break (one thread): PPE matrix-vector product
+0.27 -> 0.21 ms; viscous Laplacian 4.05 -> 2.26 ms (1.67 ms with
+:func:`mpsflow.neighbors.pair_difference`'s dimension tests).
 """
 
 from __future__ import annotations
