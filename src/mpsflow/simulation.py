@@ -34,6 +34,7 @@ from . import checkpoint as _checkpoint
 from .config import CaseConfig, ConfigError, apply_overrides, load_toml, to_dict, validate_config
 from .health import DT_MIN_FRACTION, HealthMonitor, SimulationError
 from .integrator import PHASES, PhaseTimer, Scheme, StepInfo, advance, make_solver, outside_fluid
+from .memory import keep_freed_memory
 from .neighbors import NeighborList, NonFinitePositionError
 from .particles import DUMMY, FLUID, WALL, ParticleState
 from .probes import HeightGauge, ProbeRecorder, Sensor
@@ -143,6 +144,7 @@ class Simulation:
     """A configured case: particles, scheme, probes, clock and the step loop."""
 
     def __init__(self, config: CaseConfig) -> None:
+        keep_freed_memory()  # the steps' large arrays reuse freed memory (mpsflow.memory)
         #: The fully resolved configuration (explicit spacing and dt_max).
         self.config: CaseConfig = resolve_config(config)
         l0 = self.config.particles.spacing
