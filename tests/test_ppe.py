@@ -32,7 +32,13 @@ from mpsflow.pressure import (
     solve_ppe,
     source_names,
 )
-from mpsflow.pressure.amg import BLOCK, INTERPOLATION, apply_v_cycle, build_hierarchy
+from mpsflow.pressure.amg import (
+    BLOCK,
+    INTERPOLATION,
+    PRECONDITIONER_DTYPE,
+    apply_v_cycle,
+    build_hierarchy,
+)
 from mpsflow.pressure.sources import register_source
 
 H = 1.3 * L0
@@ -338,7 +344,13 @@ def test_compiled_v_cycle_is_spd_and_contracts(grid):
         reference = pyamg.ruge_stuben_solver(
             a, max_coarse=20, interpolation=INTERPOLATION,
             presmoother=("gauss_seidel", {"sweep": "forward"}),
-            postsmoother=("gauss_seidel", {"sweep": "backward"})).aspreconditioner(cycle="V")
+            postsmoother=("gauss_seidel", {"sweep": "backward"}))
+        for level in reference.levels:  # the V-cycle reads single-precision values
+            for name in ("A", "P", "R"):
+                if hasattr(level, name):
+                    m = getattr(level, name)
+                    m.data = m.data.astype(PRECONDITIONER_DTYPE).astype(np.float64)
+        reference = reference.aspreconditioner(cycle="V")
         b = rng.standard_normal(n)
         np.testing.assert_allclose(apply_v_cycle(h, a, b), reference.matvec(b), rtol=1e-10)
     else:

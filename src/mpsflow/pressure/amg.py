@@ -5,6 +5,8 @@ P_l and restriction R_l = P_l^T, a dense pseudo-inverse of the coarsest matrix);
 this module runs the preconditioned CG loop and its V-cycles with every matrix
 pass and vector update in compiled, thread-parallel kernels (the loops over
 levels and iterations stay in Python: a few dozen kernel calls per V-cycle).
+The V-cycle reads every level's matrix values in single precision
+(:data:`PRECONDITIONER_DTYPE`); CG itself works in double precision.
 
 Results must not depend on the number of threads (issue 5), so nothing here
 depends on how rows are shared out:
@@ -43,6 +45,15 @@ from ..neighbors import unsigned
 #: Rows per smoother block and entries per partial sum (fixed, so results do not
 #: depend on the thread count).
 BLOCK = 512
+
+#: Precision of the matrix values the V-cycle reads (every level's A, P and R). The
+#: V-cycle is the preconditioner: single-precision coefficients make it the cycle of a
+#: matrix perturbed by 6e-8 relative, still symmetric positive definite, while CG's own
+#: products and residuals stay in double precision, so the solution's accuracy does
+#: not change. It reads a third fewer bytes per matrix entry. Measured, V-cycle alone
+#: on one thread: 20k flowing dam break 1.40 -> 1.28 ms, 1M particles from rest
+#: 113.8 -> 88.7 ms.
+PRECONDITIONER_DTYPE = np.float32
 
 
 @dataclass(frozen=True)
@@ -85,10 +96,11 @@ class Hierarchy:
 
 
 def _stack(matrices: list[sp.csr_matrix]) -> tuple[np.ndarray, ...]:
-    """Stack CSR matrices: (indptr, indices, data, first indptr slot of each).
+    """Stack CSR matrices: (indptr, indices, float32 data, first indptr slot of each).
 
-    Pointers and indices are unsigned (see :func:`mpsflow.neighbors.unsigned`);
-    the outputs are allocated once and filled (no temporary copies).
+    Pointers and indices are unsigned (see :func:`mpsflow.neighbors.unsigned`), values
+    single precision (see :data:`PRECONDITIONER_DTYPE`); the outputs are allocated once
+    and filled (no temporary copies).
     """
     csr = [sp.csr_matrix(m) for m in matrices]
     for m in csr:
@@ -96,7 +108,7 @@ def _stack(matrices: list[sp.csr_matrix]) -> tuple[np.ndarray, ...]:
     nnz = sum(m.nnz for m in csr)
     ptr = np.zeros(sum(m.shape[0] + 1 for m in csr) or 1, dtype=np.uint64)
     idx = np.empty(nnz, dtype=np.uint32)
-    val = np.empty(nnz)
+    val = np.empty(nnz, dtype=PRECONDITIONER_DTYPE)
     starts = np.zeros(max(len(csr), 1), dtype=np.int64)
     base, slot = 0, 0
     for k, m in enumerate(csr):
@@ -131,7 +143,10 @@ def build_hierarchy(matrix: sp.csr_matrix, max_coarse: int = 200) -> Hierarchy:
                  for lev in range(1, len(levels))]
     a_inv_diag = np.concatenate([d[0] for d in diagonals] or [np.zeros(1)])
     a_lower_end = np.concatenate([d[1] for d in diagonals] or [np.zeros(1, dtype=np.uint64)])
-    coarse_inverse = np.linalg.pinv(levels[-1].A.toarray())
+    # the coarsest level's dense pseudo-inverse, of its single-precision values like the
+    # other levels' sweeps (the cycle is then the V-cycle of the rounded hierarchy)
+    coarse_inverse = np.linalg.pinv(levels[-1].A.toarray().astype(PRECONDITIONER_DTYPE)
+                                    .astype(np.float64))
     return Hierarchy(sizes, row_offset, a_ptr, a_idx, a_val, a_row, p_ptr, p_idx, p_val,
                      p_row, r_ptr, r_idx, r_val, r_row, a_inv_diag, a_lower_end,
                      np.ascontiguousarray(coarse_inverse))
@@ -188,30 +203,45 @@ def _spmv(ptr, idx, val, row0, x, b, out, mode):  # noqa: ANN001, ANN202
         _spmv_rows(ptr, idx, val, row0, x, b, out, mode, blk * BLOCK, min(n, (blk + 1) * BLOCK))
 
 
-@numba.njit(cache=True)
-def _diagonal(ptr, idx, val, row0, n):  # noqa: ANN001, ANN202
-    """For rows 0..n-1 of the stacked CSR matrix whose row pointers start at ptr[row0]
+@numba.njit(cache=True, inline="always")
+def _row_diagonal(ptr, idx, val, row0, i):  # noqa: ANN001, ANN202
+    """For row i of the stacked CSR matrix whose row pointers start at ptr[row0]
     (columns sorted): 1 / a_ii (0 where the diagonal is 0 or missing: the sweeps then
     leave that row) and the position in ``idx`` of the row's first entry with j >= i
-    (where its strictly lower part ends).
+    (where its strictly lower part ends)."""
+    end = ptr[row0 + i + 1]
+    for k in range(ptr[row0 + i], end):
+        j = idx[k]
+        if j >= i:
+            return (1.0 / val[k] if j == i and val[k] != 0.0 else 0.0), k
+    return 0.0, end
 
-    One serial pass that stops each row at its diagonal (scipy's ``diagonal()`` took
-    0.45 ms at 20k, this 0.23; serial: a parallel kernel costs more to compile than it
-    would save).
-    """
+
+@numba.njit(cache=True)
+def _diagonal(ptr, idx, val, row0, n):  # noqa: ANN001, ANN202
+    """:func:`_row_diagonal` of rows 0..n-1: (inverse diagonal, lower-part ends).
+
+    Serial: it runs on the coarse levels once per hierarchy build."""
     inv_diag = np.zeros(n)
     lower_end = np.empty(n, dtype=np.uint64)
     for i in range(n):
-        end = ptr[row0 + i + 1]
-        lower_end[i] = end
-        for k in range(ptr[row0 + i], end):
-            j = idx[k]
-            if j >= i:
-                if j == i and val[k] != 0.0:
-                    inv_diag[i] = 1.0 / val[k]
-                lower_end[i] = k
-                break
+        inv_diag[i], lower_end[i] = _row_diagonal(ptr, idx, val, row0, i)
     return inv_diag, lower_end
+
+
+@numba.njit(cache=True, parallel=True)
+def _fine_arrays(ptr, idx, val):  # noqa: ANN001, ANN202
+    """The values of the matrix being solved in :data:`PRECONDITIONER_DTYPE`, and
+    :func:`_row_diagonal` of each of its rows, in one pass parallel over rows."""
+    n = ptr.shape[0] - 1
+    single = np.empty(val.shape[0], dtype=PRECONDITIONER_DTYPE)
+    inv_diag = np.zeros(n)
+    lower_end = np.empty(n, dtype=np.uint64)
+    for i in prange(n):
+        for k in range(ptr[i], ptr[i + 1]):
+            single[k] = val[k]
+        inv_diag[i], lower_end[i] = _row_diagonal(ptr, idx, single, 0, i)
+    return single, inv_diag, lower_end
 
 
 @numba.njit(cache=True, inline="always", fastmath=FASTMATH)
@@ -326,12 +356,13 @@ class _Workspace:
 
 def _fine(matrix: sp.csr_matrix) -> tuple[np.ndarray, ...]:
     """CSR arrays of ``matrix`` in the kernels' types (unsigned pointers and indices),
-    column indices sorted within rows (the zero-guess sweep relies on it), then the
-    inverse diagonal and the ends of the rows' lower parts (:func:`_diagonal`)."""
+    column indices sorted within rows (the zero-guess sweep relies on it): pointers,
+    indices, values, the values in :data:`PRECONDITIONER_DTYPE` for the V-cycle, the
+    inverse diagonal and the ends of the rows' lower parts (:func:`_fine_arrays`)."""
     if not matrix.has_sorted_indices:
         matrix.sort_indices()
     ptr, idx = matrix.indptr.astype(np.uint64), unsigned(matrix.indices)
-    return (ptr, idx, matrix.data, *_diagonal(ptr, idx, matrix.data, 0, matrix.shape[0]))
+    return (ptr, idx, matrix.data, *_fine_arrays(ptr, idx, matrix.data))
 
 
 def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
@@ -356,7 +387,7 @@ def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
     if h.levels == 1:
         np.dot(h.coarse_inverse, rhs, out=out)
         return
-    ptr, idx, val, inv_diag, lower_end = fine
+    ptr, idx, _, val, inv_diag, lower_end = fine  # the single-precision values
     x, r, b1 = xs[:n], rs[:n], bs[n:n + sizes[1]]
     _forward_sweep_from_zero(ptr, idx, val, 0, inv_diag, lower_end, rhs, x)
     _spmv(ptr, idx, val, 0, x, rhs, r, _RESIDUAL)
