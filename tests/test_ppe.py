@@ -363,6 +363,27 @@ def test_compiled_v_cycle_is_spd_and_contracts(grid):
     assert np.sqrt(err @ (a @ err)) < 0.15 * np.sqrt(x @ (a @ x))  # energy norm
 
 
+def test_v_cycle_is_the_same_with_coarse_levels_parallel_or_serial(monkeypatch):
+    # With two threads or more, coarse levels of PARALLEL_LEVEL_ROWS rows or more run as
+    # parallel kernels, the others in the serial coarse cycle; both apply the same row
+    # blocks in the same order, so the line between them must not change a single bit.
+    import pyamg
+
+    from mpsflow.pressure import amg
+
+    a = pyamg.gallery.poisson((150, 150), format="csr")
+    h = build_hierarchy(a, max_coarse=50)
+    assert h.levels >= 4 and h.sizes[2] > BLOCK
+    b = np.random.default_rng(7).standard_normal(a.shape[0])
+    results = []
+    monkeypatch.setattr(amg.numba, "get_num_threads", lambda: 2)  # the line applies then
+    for rows in (10**9, int(h.sizes[2]), 1):  # all serial, level 1 and 2 parallel, all parallel
+        monkeypatch.setattr(amg, "PARALLEL_LEVEL_ROWS", rows)
+        results.append(apply_v_cycle(h, a, b))
+    for other in results[1:]:
+        np.testing.assert_array_equal(other, results[0])
+
+
 def test_v_cycle_of_an_earlier_hierarchy_is_still_spd(lattice_ppe):
     # A reused hierarchy smooths the current matrix on the finest level and keeps its
     # old coarse levels; the cycle must stay symmetric positive definite (amg.py), and

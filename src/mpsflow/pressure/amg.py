@@ -55,6 +55,14 @@ BLOCK = 512
 #: 113.8 -> 88.7 ms.
 PRECONDITIONER_DTYPE = np.float32
 
+#: With more than one thread, coarse levels with at least this many rows run their
+#: sweeps and products in thread-parallel kernels (one kernel call each, some 8
+#: microseconds to start at two threads); smaller ones, and all of them on one thread,
+#: run in the serial coarse cycle. Measured, V-cycle alone at two threads: 20k flowing
+#: system 0.796 -> 0.760 ms, 100k 3.28 -> 2.79 ms, 1M 64.1 -> 47.7 ms; on one thread the
+#: parallel kernels were 2-3 % slower than the serial loops.
+PARALLEL_LEVEL_ROWS = 4096
+
 
 @dataclass(frozen=True)
 class Hierarchy:
@@ -305,9 +313,10 @@ def _forward_sweep_from_zero(ptr, idx, val, row0, inv_diag, lower_end, b, x):  #
 @numba.njit(cache=True, fastmath=FASTMATH)
 def _coarse_cycle(a_ptr, a_idx, a_val, a_row, a_inv_diag, a_lower_end, p_ptr, p_idx, p_val,  # noqa: ANN001, ANN201
                   p_row, r_ptr, r_idx, r_val, r_row, sizes, offset, coarse_inverse, xs, bs, rs,
-                  scratch):
-    """Levels 1 .. L-1 of the V-cycle in one serial call: from level 1's right-hand side
-    in ``bs`` to its correction in ``xs`` (stacked vectors; the hierarchy's arrays).
+                  scratch, first):
+    """Levels first .. L-1 (first >= 1) of the V-cycle in one serial call: from level
+    first's right-hand side in ``bs`` to its correction in ``xs`` (stacked vectors; the
+    hierarchy's arrays).
 
     The same block sweeps and products as the fine level (the shared row cores), run in
     order: the coarse levels are small (a quarter of the rows and less), and as separate
@@ -316,7 +325,7 @@ def _coarse_cycle(a_ptr, a_idx, a_val, a_row, a_inv_diag, a_lower_end, p_ptr, p_
     """
     levels = sizes.shape[0]
     base = sizes[0]  # a_inv_diag starts with level 1
-    for lev in range(1, levels - 1):
+    for lev in range(first, levels - 1):
         o, n = offset[lev], sizes[lev]
         row0, d0 = a_row[lev - 1], o - base
         b, x, r = bs[o:o + n], xs[o:o + n], rs[o:o + n]
@@ -332,7 +341,7 @@ def _coarse_cycle(a_ptr, a_idx, a_val, a_row, a_inv_diag, a_lower_end, p_ptr, p_
         for k in range(nc):
             s += coarse_inverse[i, k] * bs[oc + k]
         xs[oc + i] = s
-    for lev in range(levels - 2, 0, -1):
+    for lev in range(levels - 2, first - 1, -1):
         o, n = offset[lev], sizes[lev]
         oc, nc = offset[lev + 1], sizes[lev + 1]
         row0, d0 = a_row[lev - 1], o - base
@@ -365,6 +374,18 @@ def _fine(matrix: sp.csr_matrix) -> tuple[np.ndarray, ...]:
     return (ptr, idx, matrix.data, *_fine_arrays(ptr, idx, matrix.data))
 
 
+def _level(h: Hierarchy, fine: tuple[np.ndarray, ...], lev: int) -> tuple:
+    """The arrays the sweeps and products of level ``lev`` read: (pointers, indices,
+    single-precision values, first pointer slot, inverse diagonal, lower-part ends);
+    level 0 is the matrix being solved (``fine``, from :func:`_fine`)."""
+    if lev == 0:
+        ptr, idx, _, val, inv_diag, lower_end = fine
+        return ptr, idx, val, 0, inv_diag, lower_end
+    d0, n = int(h.row_offset[lev] - h.sizes[0]), int(h.sizes[lev])
+    return (h.a_ptr, h.a_idx, h.a_val, int(h.a_row[lev - 1]), h.a_inv_diag[d0:d0 + n],
+            h.a_lower_end[d0:d0 + n])
+
+
 def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
              out: np.ndarray, work: _Workspace) -> None:
     """out = one V-cycle applied to rhs (zero initial guess on every level).
@@ -376,28 +397,39 @@ def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
     smoother) plus a coarse correction that is positive semi-definite whenever
     the coarse cycle is SPD.
 
-    The finest level runs as thread-parallel kernels called from here; the coarse
-    levels run in one serial compiled call (:func:`_coarse_cycle`). Compiling the whole
+    The finest level and every coarse level of at least :data:`PARALLEL_LEVEL_ROWS` rows
+    run as thread-parallel kernels called from here; the smaller levels run in one serial
+    compiled call (:func:`_coarse_cycle`). Both apply the same row blocks in the same
+    order, so where the line falls does not change the result. Compiling the whole
     cycle would make numba recompile every parallel kernel at its call site (measured:
     13 s more on a cold start).
     """
     xs, bs, rs, scratch = work.xs, work.bs, work.rs, work.scratch
     sizes, offset = h.sizes, h.row_offset
-    n = sizes[0]
     if h.levels == 1:
         np.dot(h.coarse_inverse, rhs, out=out)
         return
-    ptr, idx, _, val, inv_diag, lower_end = fine  # the single-precision values
-    x, r, b1 = xs[:n], rs[:n], bs[n:n + sizes[1]]
-    _forward_sweep_from_zero(ptr, idx, val, 0, inv_diag, lower_end, rhs, x)
-    _spmv(ptr, idx, val, 0, x, rhs, r, _RESIDUAL)
-    _spmv(h.r_ptr, h.r_idx, h.r_val, int(h.r_row[0]), r, r, b1, _SET)
+    top = 1  # levels 0 .. top-1 in parallel kernels (on one thread the serial loops win)
+    while (top < h.levels - 1 and sizes[top] >= PARALLEL_LEVEL_ROWS
+           and numba.get_num_threads() > 1):
+        top += 1
+    for lev in range(top):
+        o, n, oc, nc = offset[lev], sizes[lev], offset[lev + 1], sizes[lev + 1]
+        ptr, idx, val, row0, inv_diag, lower_end = _level(h, fine, lev)
+        b, x, r = (rhs if lev == 0 else bs[o:o + n]), xs[o:o + n], rs[o:o + n]
+        _forward_sweep_from_zero(ptr, idx, val, row0, inv_diag, lower_end, b, x)
+        _spmv(ptr, idx, val, row0, x, b, r, _RESIDUAL)
+        _spmv(h.r_ptr, h.r_idx, h.r_val, int(h.r_row[lev]), r, r, bs[oc:oc + nc], _SET)
     _coarse_cycle(h.a_ptr, h.a_idx, h.a_val, h.a_row, h.a_inv_diag, h.a_lower_end, h.p_ptr,
                   h.p_idx, h.p_val, h.p_row, h.r_ptr, h.r_idx, h.r_val, h.r_row, sizes, offset,
-                  h.coarse_inverse, xs, bs, rs, scratch)
-    _spmv(h.p_ptr, h.p_idx, h.p_val, int(h.p_row[0]), xs[n:n + sizes[1]], x, x, _ADD)
-    _backward_sweep(ptr, idx, val, 0, inv_diag, rhs, x, scratch)
-    out[:] = x
+                  h.coarse_inverse, xs, bs, rs, scratch, top)
+    for lev in range(top - 1, -1, -1):
+        o, n, oc, nc = offset[lev], sizes[lev], offset[lev + 1], sizes[lev + 1]
+        ptr, idx, val, row0, inv_diag, _ = _level(h, fine, lev)
+        b, x = (rhs if lev == 0 else bs[o:o + n]), xs[o:o + n]
+        _spmv(h.p_ptr, h.p_idx, h.p_val, int(h.p_row[lev]), xs[oc:oc + nc], x, x, _ADD)
+        _backward_sweep(ptr, idx, val, row0, inv_diag, b, x, scratch[:n])
+    out[:] = xs[:sizes[0]]
 
 
 @numba.njit(parallel=True, cache=True, fastmath=FASTMATH)
