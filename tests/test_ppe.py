@@ -195,6 +195,25 @@ def test_matrix_is_symmetric_m_matrix(laplacian, seed):
 
 
 @pytest.mark.parametrize("laplacian", ["sph", "mps"])
+@pytest.mark.parametrize("surface_rows", [False, True])
+def test_one_and_several_threads_assemble_the_same_matrix(monkeypatch, laplacian, surface_rows):
+    # The assembly's second pass moves the entries in place on one thread and writes new
+    # arrays in parallel on several; the matrices must be identical, bit for bit.
+    from mpsflow.pressure import ppe
+
+    pos, kind, surface = _disordered_tank(3)
+    matrices = []
+    for threads in (1, 2):
+        monkeypatch.setattr(ppe, "get_num_threads", lambda threads=threads: threads)
+        matrices.append(assemble(pos, kind, surface, laplacian=laplacian,
+                                 surface_rows=surface_rows).matrix)
+    one, several = matrices
+    for name in ("indptr", "indices", "data"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(several, name))
+    assert one.nnz > 5 * one.shape[0]
+
+
+@pytest.mark.parametrize("laplacian", ["sph", "mps"])
 def test_matrix_applies_minus_laplacian(lattice2d, laplacian):
     # Consistency between assemble_ppe and the operators of sections 3 and 5: for p
     # extended by 0 on surface particles, (A p)_i = -<lap p>_i + c p_i on every

@@ -17,10 +17,13 @@ diagonally dominant: an SPD M-matrix, solved by CG.
 
 Rows are assembled directly in CSR form by compiled code: one pass, parallel
 over rows and SIMD over each row's pairs, writes every pair's coefficient into
-slots sized by the row's neighbour count and sums the diagonal; a serial pass
-moves each row's kept entries down to its CSR place in place, inserting the
-diagonal, and the arrays are shrunk to the entries (no second copy of the
-matrix); column indices are sorted.
+slots sized by the row's neighbour count, sums the diagonal and counts the
+entries the row keeps; a second pass writes each row's kept entries to its CSR
+place, inserting the diagonal (column indices sorted). On one thread the second
+pass moves the entries in place and the arrays are shrunk to them (no second
+copy of the matrix); on several threads it runs in parallel into new arrays
+(measured at 100k particles, two threads: 6.4 -> 1.9 ms, the assembly 17.6 -> 9.3
+ms; on one thread the in-place pass is as fast at 100k and faster at 1M).
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
 
 from ..compiled import FASTMATH
 from ..kernels import mps_weight
@@ -59,12 +62,12 @@ _ROLE_DUMMY: int = -2  # not part of the Laplacian
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
 def _pair_coefficients(position, role, rows, indptr, indices, laplacian, h, alpha, eta, volume,
-                       re, c_mps, diag_extra, slot_ptr, vals, counts, diagonal, dirichlet_sum):
+                       re, c_mps, diag_extra, slot_ptr, slots, counts, diagonal, dirichlet_sum):
     """First pass of the assembly, parallel over rows, each row's pairs in SIMD lanes.
 
     Row r (particle i = rows[r]) has the slots slot_ptr[r] .. slot_ptr[r+1]-1, one
     more than its pairs. Pair k's coefficient a_ij (0 for a dummy neighbour or a value
-    that is not positive, NaN included) goes to slot slot_ptr[r] + 1 + k. The row's
+    that is not positive, NaN included) goes to slots[slot_ptr[r] + 1 + k]. The row's
     diagonal d = diag_extra + sum_j a_ij, the part of it that couples to Dirichlet
     values (surface neighbours; all of it for a surface row) and the number of
     entries the row keeps (its diagonal and one per unknown neighbour) are summed on
@@ -83,7 +86,7 @@ def _pair_coefficients(position, role, rows, indptr, indices, laplacian, h, alph
             a = _pair_coefficient(squared_distance(position, i, indices[p]), laplacian, h,
                                   alpha, eta, volume, re, c_mps)
             a = a if (a > 0.0 and uj != _ROLE_DUMMY) else 0.0
-            vals[q] = a
+            slots[q] = a
             q += 1
             diag += a
             boundary += a if (uj < 0 or own_dirichlet) else 0.0
@@ -95,38 +98,51 @@ def _pair_coefficients(position, role, rows, indptr, indices, laplacian, h, alph
         counts[r] = kept
 
 
-@njit(cache=True)
-def _write_rows(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, cols, vals):
-    """Second pass, serial in row order: row r's kept entries (unknown neighbours with
-    a_ij > 0, as -a_ij, and the diagonal at its sorted place) move from its slots to
-    their CSR positions row_ptr[r] .. row_ptr[r+1]-1, in place.
-
-    A row's CSR position never lies past its slots, and every entry is read before
-    anything is written over it, so no coefficient is lost.
-    """
-    for r in range(rows.shape[0]):
-        i = rows[r]
-        own_dirichlet = role[i] == _ROLE_DIRICHLET
-        q = row_ptr[r]
-        src = slot_ptr[r] + 1
-        diagonal_written = False
-        for p in range(indptr[i], indptr[i + 1]):
-            uj = role[indices[p]]
-            a = vals[src]
-            src += 1
-            if own_dirichlet or uj < 0 or not a > 0.0:
-                continue
-            if not diagonal_written and uj > r:
-                cols[q] = r
-                vals[q] = diagonal[r]
-                q += 1
-                diagonal_written = True
-            cols[q] = uj
-            vals[q] = -a
-            q += 1
-        if not diagonal_written:
+@njit(cache=True, inline="always")
+def _write_row(role, i, r, indptr, indices, src, q, diagonal, slots, cols, vals):
+    """Row r's (particle i's) kept entries, unknown neighbours with a_ij > 0 as -a_ij and
+    the diagonal at its sorted place, from its coefficients slots[src ..] to cols[q ..]
+    and vals[q ..]. ``slots`` may be ``vals`` itself when q <= src: every coefficient is
+    read before anything is written over it."""
+    own_dirichlet = role[i] == _ROLE_DIRICHLET
+    diagonal_written = False
+    for p in range(indptr[i], indptr[i + 1]):
+        uj = role[indices[p]]
+        a = slots[src]
+        src += 1
+        if own_dirichlet or uj < 0 or not a > 0.0:
+            continue
+        if not diagonal_written and uj > r:
             cols[q] = r
-            vals[q] = diagonal[r]
+            vals[q] = diagonal
+            q += 1
+            diagonal_written = True
+        cols[q] = uj
+        vals[q] = -a
+        q += 1
+    if not diagonal_written:
+        cols[q] = r
+        vals[q] = diagonal
+
+
+@njit(cache=True)
+def _write_rows_in_place(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, cols, vals):
+    """Second pass on one thread: each row's kept entries move from its slots in ``vals``
+    to its CSR positions row_ptr[r] .. row_ptr[r+1]-1, in place, in row order (a row's
+    CSR position never lies past its slots)."""
+    for r in range(rows.shape[0]):
+        _write_row(role, rows[r], r, indptr, indices, slot_ptr[r] + 1, row_ptr[r],
+                   diagonal[r], vals, cols, vals)
+
+
+@njit(cache=True, parallel=True)
+def _write_rows_parallel(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, slots, cols,
+                         vals):
+    """Second pass on several threads: each row's kept entries go from its slots in
+    ``slots`` to its CSR positions in the new arrays ``cols`` and ``vals``."""
+    for r in prange(rows.shape[0]):
+        _write_row(role, rows[r], r, indptr, indices, slot_ptr[r] + 1, row_ptr[r],
+                   diagonal[r], slots, cols, vals)
 
 
 @njit(cache=True)
@@ -210,19 +226,28 @@ def assemble_ppe(
     role[dirichlet] = _ROLE_DIRICHLET
     slot_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
     np.cumsum(indptr[rows + 1] - indptr[rows] + 1, out=slot_ptr[1:])
-    cols = np.empty(slot_ptr[-1], dtype=np.int32)
-    vals = np.empty(slot_ptr[-1])
+    slots = np.empty(slot_ptr[-1])
     counts = np.empty(rows.shape[0], dtype=np.int64)
     diagonal = np.empty(rows.shape[0])
     dirichlet_sum = np.empty(rows.shape[0])
     _pair_coefficients(position, role, rows, indptr, indices, code, h, alpha, eta, volume,
-                       re_lap, c_mps, compressibility_diagonal, slot_ptr, vals, counts, diagonal,
-                       dirichlet_sum)
+                       re_lap, c_mps, compressibility_diagonal, slot_ptr, slots, counts,
+                       diagonal, dirichlet_sum)
     row_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
     np.cumsum(counts, out=row_ptr[1:])
-    _write_rows(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, cols, vals)
-    cols.resize(row_ptr[-1], refcheck=False)  # shrink in place: the tail goes back to the OS
-    vals.resize(row_ptr[-1], refcheck=False)
+    if get_num_threads() > 1:  # in parallel, into new arrays
+        cols = np.empty(row_ptr[-1], dtype=np.int32)
+        vals = np.empty(row_ptr[-1])
+        _write_rows_parallel(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, slots,
+                             cols, vals)
+        del slots
+    else:  # in place, shrunk afterwards: no second copy of the matrix
+        cols = np.empty(slot_ptr[-1], dtype=np.int32)
+        vals = slots
+        _write_rows_in_place(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, cols,
+                             vals)
+        cols.resize(row_ptr[-1], refcheck=False)
+        vals.resize(row_ptr[-1], refcheck=False)
     m = rows.shape[0]
     matrix = sp.csr_matrix((vals, cols, row_ptr), shape=(m, m))
     matrix.has_sorted_indices = True
