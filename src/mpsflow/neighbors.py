@@ -172,17 +172,20 @@ def _neighbour_cells(c, shape, offsets, cell_start, cell_particles, cells):
 
 
 @njit(cache=True, parallel=True)
-def _count_pairs(position, shape, offsets, cell_start, cell_particles, r2max):
+def _count_pairs(position, shape, offsets, cell_start, cell_particles, occupied, r2max):
     """Pairs per particle within sqrt(r2max), cell by cell (the particles of a cell share
     their candidates), counted by compares, not jumps (about a third of the candidates
     of the 3^d cells are inside, at unpredictable places once the particles are
-    disordered)."""
+    disordered). The parallel loop runs over the ``occupied`` cells only: over all cells
+    the threads got equal ranges of the grid, and the one with the air above the water
+    had almost nothing to do (measured, flowing 20k dam break, the search's share of a
+    step: 1.65 ms on one thread and 1.61 on two before, 0.93 on two after)."""
     n = position.shape[0]
     counts = np.zeros(n, dtype=np.int64)
-    for c in prange(cell_start.shape[0] - 1):
-        if cell_start[c] == cell_start[c + 1]:
-            continue
-        cells = np.empty(offsets.shape[0], dtype=np.int64)
+    scratch = np.empty((occupied.shape[0], offsets.shape[0]), dtype=np.int64)
+    for k in prange(occupied.shape[0]):
+        c = occupied[k]
+        cells = scratch[k]
         m = _neighbour_cells(c, shape, offsets, cell_start, cell_particles, cells)
         for s in range(cell_start[c], cell_start[c + 1]):
             i = cell_particles[s]
@@ -196,14 +199,16 @@ def _count_pairs(position, shape, offsets, cell_start, cell_particles, r2max):
 
 
 @njit(cache=True, parallel=True)
-def _fill_pairs(position, shape, offsets, cell_start, cell_particles, r2max, indptr, indices):
-    """Write each particle's pairs to its row, cell by cell, then sort the row (little
-    to do: see :func:`_neighbour_cells`). Every candidate is written at the row's
-    cursor, which advances only for a pair (no jump); a full row takes no more writes."""
-    for c in prange(cell_start.shape[0] - 1):
-        if cell_start[c] == cell_start[c + 1]:
-            continue
-        cells = np.empty(offsets.shape[0], dtype=np.int64)
+def _fill_pairs(position, shape, offsets, cell_start, cell_particles, occupied, r2max, indptr,
+                indices):
+    """Write each particle's pairs to its row, cell by cell (the ``occupied`` ones, as in
+    :func:`_count_pairs`), then sort the row (little to do: see
+    :func:`_neighbour_cells`). Every candidate is written at the row's cursor, which
+    advances only for a pair (no jump); a full row takes no more writes."""
+    scratch = np.empty((occupied.shape[0], offsets.shape[0]), dtype=np.int64)
+    for k in prange(occupied.shape[0]):
+        c = occupied[k]
+        cells = scratch[k]
         m = _neighbour_cells(c, shape, offsets, cell_start, cell_particles, cells)
         for s in range(cell_start[c], cell_start[c + 1]):
             i = cell_particles[s]
@@ -358,11 +363,13 @@ def find_pairs(position: np.ndarray, radius: float,
     _, cell_start, cell_particles = _bin_particles(position, lower, cell, shape)
     offsets = _cell_offsets(dim)
     r2max = radius * radius
-    counts = _count_pairs(position, shape, offsets, cell_start, cell_particles, r2max)
+    occupied = np.flatnonzero(cell_start[1:] != cell_start[:-1])
+    counts = _count_pairs(position, shape, offsets, cell_start, cell_particles, occupied, r2max)
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(counts, out=indptr[1:])
     indices = np.empty(indptr[-1], dtype=np.int32)  # 4 bytes per pair (N < 2^31)
-    _fill_pairs(position, shape, offsets, cell_start, cell_particles, r2max, indptr, indices)
+    _fill_pairs(position, shape, offsets, cell_start, cell_particles, occupied, r2max, indptr,
+                indices)
     return unsigned(indptr), unsigned(indices)
 
 
