@@ -394,11 +394,19 @@ def test_v_cycle_is_the_same_with_coarse_levels_parallel_or_serial(monkeypatch):
     h = build_hierarchy(a, max_coarse=50)
     assert h.levels >= 4 and h.sizes[2] > BLOCK
     b = np.random.default_rng(7).standard_normal(a.shape[0])
-    results = []
-    monkeypatch.setattr(amg.numba, "get_num_threads", lambda: 2)  # the line applies then
+    results, first_serial = [], []
+    serial = amg._coarse_cycle
+
+    def coarse_cycle(*args):  # records the first level the serial call handles
+        first_serial.append(args[-1])
+        return serial(*args)
+
+    monkeypatch.setattr(amg, "_coarse_cycle", coarse_cycle)
+    monkeypatch.setattr(amg, "get_num_threads", lambda: 2)  # the line applies then
     for rows in (10**9, int(h.sizes[2]), 1):  # all serial, level 1 and 2 parallel, all parallel
         monkeypatch.setattr(amg, "PARALLEL_LEVEL_ROWS", rows)
         results.append(apply_v_cycle(h, a, b))
+    assert first_serial == [1, 3, h.levels - 1]
     for other in results[1:]:
         np.testing.assert_array_equal(other, results[0])
 

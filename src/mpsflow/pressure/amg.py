@@ -37,7 +37,7 @@ import numba
 import numpy as np
 import pyamg
 import scipy.sparse as sp
-from numba import prange
+from numba import get_num_threads, prange
 
 from ..compiled import FASTMATH
 from ..neighbors import unsigned
@@ -411,7 +411,7 @@ def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
         return
     top = 1  # levels 0 .. top-1 in parallel kernels (on one thread the serial loops win)
     while (top < h.levels - 1 and sizes[top] >= PARALLEL_LEVEL_ROWS
-           and numba.get_num_threads() > 1):
+           and get_num_threads() > 1):
         top += 1
     for lev in range(top):
         o, n, oc, nc = offset[lev], sizes[lev], offset[lev + 1], sizes[lev + 1]
