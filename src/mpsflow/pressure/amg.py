@@ -31,6 +31,7 @@ true Gauss-Seidel sweep.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
@@ -500,10 +501,23 @@ def residual_norm(matrix: sp.spmatrix, rhs: np.ndarray, x: np.ndarray) -> float:
     return float(np.sqrt(_dot(r, r)))
 
 
+def v_cycle_function(hierarchy: Hierarchy, matrix: sp.csr_matrix
+                     ) -> Callable[[np.ndarray], np.ndarray]:
+    """One V-cycle of ``hierarchy``, smoothing ``matrix`` on the finest level, as a
+    function of the right-hand side (the preconditioner of BiCGSTAB). The matrix's
+    kernel arrays (:func:`_fine`: its single-precision copy, its diagonals) and the
+    workspace are made once, not at every application."""
+    fine, work = _fine(matrix), _Workspace(hierarchy)
+
+    def apply(rhs: np.ndarray) -> np.ndarray:
+        out = np.empty(int(hierarchy.sizes[0]))
+        _v_cycle(hierarchy, fine, np.ascontiguousarray(rhs, dtype=np.float64), out, work)
+        return out
+
+    return apply
+
+
 def apply_v_cycle(hierarchy: Hierarchy, matrix: sp.csr_matrix, rhs: np.ndarray) -> np.ndarray:
     """One V-cycle of ``hierarchy``, smoothing ``matrix`` on the finest level, applied to
-    ``rhs`` (the preconditioner as a function)."""
-    out = np.empty(int(hierarchy.sizes[0]))
-    _v_cycle(hierarchy, _fine(matrix), np.ascontiguousarray(rhs, dtype=np.float64), out,
-             _Workspace(hierarchy))
-    return out
+    ``rhs`` once (see :func:`v_cycle_function` for repeated applications)."""
+    return v_cycle_function(hierarchy, matrix)(rhs)

@@ -33,7 +33,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from threadpoolctl import threadpool_limits
 
-from .amg import Hierarchy, amg_cg, apply_v_cycle, build_hierarchy, residual_norm
+from .amg import Hierarchy, amg_cg, build_hierarchy, residual_norm, v_cycle_function
 
 SOLVERS: tuple[str, ...] = ("cg", "bicgstab", "direct")
 _blas_limited = False
@@ -66,7 +66,7 @@ class SolveResult:
 
 def amg_operator(hierarchy: Hierarchy, matrix: sp.csr_matrix) -> spla.LinearOperator:
     """One V-cycle of ``hierarchy`` for ``matrix`` as an operator (BiCGSTAB's preconditioner)."""
-    return spla.LinearOperator(matrix.shape, matvec=lambda v: apply_v_cycle(hierarchy, matrix, v),
+    return spla.LinearOperator(matrix.shape, matvec=v_cycle_function(hierarchy, matrix),
                                dtype=float)
 
 
