@@ -11,8 +11,9 @@ MPS viscosity): about half the pairs to visit, and still valid as long as the
 full list is.
 
 The search is O(N): particles are binned into cubic cells of edge
-``radius + skin`` by a counting sort, and each particle scans the 3^d cells
-around its own. Both passes are numba-parallel over particles.
+``radius + skin`` by a counting sort, and the particles of a cell scan the
+candidates of the 3^d cells around it, gathered and sorted once for the cell.
+Both passes (counting, then filling the rows) are numba-parallel over cells.
 """
 
 from __future__ import annotations
@@ -115,9 +116,9 @@ def _bin_particles(position, lower, cell_size, shape):
 
 @njit(cache=True, inline="always")
 def _insertion_sort(a, lo, hi):
-    """Sort a[lo:hi] in place. A row is the concatenation of a few sorted cell lists, so
-    few elements move far; and numba's quicksort alone costs 2 s of compilation (a
-    Shell sort was measured slower on these rows)."""
+    """Sort a[lo:hi] in place. A cell's candidates are the concatenation of a few
+    sorted cell lists, so few elements move far; and numba's quicksort alone costs 2 s
+    of compilation (a Shell sort was measured slower on these lists)."""
     for p in range(lo + 1, hi):
         v = a[p]
         q = p
@@ -144,7 +145,7 @@ def _neighbour_cells(c, shape, offsets, cell_start, cell_particles, cells):
     A cell's particles are listed in increasing index (the binning is a stable
     counting sort), so once the particles are sorted along the Z-curve of these cells
     (:meth:`NeighborList.search_order`) every cell holds a contiguous index range and
-    the candidates come in increasing order: a row needs no sorting, and little as the
+    the candidates come in increasing order: they need no sorting, and little as the
     particles drift from that order between sorts.
     """
     count = 0
@@ -171,56 +172,90 @@ def _neighbour_cells(c, shape, offsets, cell_start, cell_particles, cells):
     return count
 
 
+@njit(cache=True, inline="always")
+def _cell_candidates(c, shape, offsets, cell_start, cell_particles, position, cells, cand,
+                     cand_position):
+    """Gather the particles of the 3^d cells around cell c, sorted by index, into
+    cand[:m] and their coordinates into cand_position[:, :m]; return m.
+
+    Every particle of cell c has these candidates: sorted once for the cell, they give
+    sorted rows with no sort per row, and their coordinates, contiguous, let the
+    distance loop run in SIMD lanes instead of gathering each candidate's position.
+    The cells' concatenation is nearly sorted (see :func:`_neighbour_cells`), so the
+    insertion sort has little to do.
+    """
+    ncells = _neighbour_cells(c, shape, offsets, cell_start, cell_particles, cells)
+    m = 0
+    for t in range(ncells):
+        for s in range(cell_start[cells[t]], cell_start[cells[t] + 1]):
+            cand[m] = cell_particles[s]
+            m += 1
+    _insertion_sort(cand, 0, m)
+    for q in range(m):
+        for k in range(position.shape[1]):
+            cand_position[k, q] = position[cand[q], k]
+    return m
+
+
+@njit(cache=True, inline="always")
+def _candidate_inside(cand, cand_position, q, position, i, r2max):
+    """1 if candidate q (of :func:`_cell_candidates`) lies closer than sqrt(r2max) to
+    particle i and is not i itself, else 0; the distance is that of
+    :func:`squared_distance`, bit for bit."""
+    d = position.shape[1]
+    dx = cand_position[0, q] - position[i, 0]
+    dy = cand_position[1, q] - position[i, 1] if d > 1 else 0.0
+    dz = cand_position[2, q] - position[i, 2] if d > 2 else 0.0
+    return (dx * dx + dy * dy + dz * dz < r2max) and cand[q] != i
+
+
 @njit(cache=True, parallel=True)
-def _count_pairs(position, shape, offsets, cell_start, cell_particles, occupied, r2max):
-    """Pairs per particle within sqrt(r2max), cell by cell (the particles of a cell share
-    their candidates), counted by compares, not jumps (about a third of the candidates
-    of the 3^d cells are inside, at unpredictable places once the particles are
-    disordered). The parallel loop runs over the ``occupied`` cells only: over all cells
-    the threads got equal ranges of the grid, and the one with the air above the water
-    had almost nothing to do (measured, flowing 20k dam break, the search's share of a
-    step: 1.65 ms on one thread and 1.61 on two before, 0.93 on two after)."""
-    n = position.shape[0]
+def _search_cells(position, shape, offsets, cell_start, cell_particles, occupied, r2max,
+                  most, indptr, indices):
+    """The pair search, cell by cell over the ``occupied`` cells; ``most`` bounds the
+    candidates of any cell.
+
+    With an empty ``indices`` it returns each particle's number of pairs. Otherwise it
+    writes row i to indices[indptr[i]:indptr[i + 1]] (and returns zeros): the
+    candidates' flags first, in SIMD lanes, then the candidates packed into a row
+    buffer at a cursor that advances by the flag, with no jump (about a third of the
+    candidates lie inside, at unpredictable places once the particles are
+    disordered), then the row copied out. The parallel loop runs over occupied cells
+    only: over all cells, the thread that got the air above the water had nearly
+    nothing to do. numba allocates the scratch arrays once per thread (hoisted out of
+    the loop).
+    """
+    n, d = position.shape
     counts = np.zeros(n, dtype=np.int64)
-    scratch = np.empty((occupied.shape[0], offsets.shape[0]), dtype=np.int64)
+    fill = indices.shape[0] > 0
     for k in prange(occupied.shape[0]):
+        cells = np.empty(offsets.shape[0], dtype=np.int64)
+        cand = np.empty(most, dtype=np.int64)
+        cand_position = np.empty((d, most))
+        inside = np.empty(most, dtype=np.uint8)
+        row = np.empty(most, dtype=np.int64)
         c = occupied[k]
-        cells = scratch[k]
-        m = _neighbour_cells(c, shape, offsets, cell_start, cell_particles, cells)
+        m = _cell_candidates(c, shape, offsets, cell_start, cell_particles, position, cells,
+                             cand, cand_position)
         for s in range(cell_start[c], cell_start[c + 1]):
             i = cell_particles[s]
-            count = 0
-            for t in range(m):
-                for s2 in range(cell_start[cells[t]], cell_start[cells[t] + 1]):
-                    j = cell_particles[s2]
-                    count += (squared_distance(position, i, j) < r2max) and j != i
-            counts[i] = count
+            if fill:
+                for q in range(m):
+                    inside[q] = _candidate_inside(cand, cand_position, q, position, i,
+                                                  r2max)
+                count = 0
+                for q in range(m):
+                    row[count] = cand[q]
+                    count += inside[q]
+                start = indptr[i]
+                for q in range(min(count, indptr[i + 1] - start)):
+                    indices[start + q] = row[q]
+            else:
+                count = 0
+                for q in range(m):
+                    count += _candidate_inside(cand, cand_position, q, position, i, r2max)
+                counts[i] = count
     return counts
-
-
-@njit(cache=True, parallel=True)
-def _fill_pairs(position, shape, offsets, cell_start, cell_particles, occupied, r2max, indptr,
-                indices):
-    """Write each particle's pairs to its row, cell by cell (the ``occupied`` ones, as in
-    :func:`_count_pairs`), then sort the row (little to do: see
-    :func:`_neighbour_cells`). Every candidate is written at the row's cursor, which
-    advances only for a pair (no jump); a full row takes no more writes."""
-    scratch = np.empty((occupied.shape[0], offsets.shape[0]), dtype=np.int64)
-    for k in prange(occupied.shape[0]):
-        c = occupied[k]
-        cells = scratch[k]
-        m = _neighbour_cells(c, shape, offsets, cell_start, cell_particles, cells)
-        for s in range(cell_start[c], cell_start[c + 1]):
-            i = cell_particles[s]
-            pos = indptr[i]
-            end = indptr[i + 1]
-            for t in range(m):
-                for s2 in range(cell_start[cells[t]], cell_start[cells[t] + 1]):
-                    j = cell_particles[s2]
-                    pos = _keep(indices, pos, end, j,
-                                (squared_distance(position, i, j) < r2max) and j != i)
-            # sorted rows: every operator visits neighbours in the same order
-            _insertion_sort(indices, indptr[i], indptr[i + 1])
 
 
 @njit(cache=True, parallel=True)
@@ -364,12 +399,14 @@ def find_pairs(position: np.ndarray, radius: float,
     offsets = _cell_offsets(dim)
     r2max = radius * radius
     occupied = np.flatnonzero(cell_start[1:] != cell_start[:-1])
-    counts = _count_pairs(position, shape, offsets, cell_start, cell_particles, occupied, r2max)
+    occupancy = np.diff(cell_start)
+    most = int(occupancy.max()) * offsets.shape[0]
+    args = (position, shape, offsets, cell_start, cell_particles, occupied, r2max, most)
+    counts = _search_cells(*args, np.zeros(1, dtype=np.int64), np.empty(0, dtype=np.int32))
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(counts, out=indptr[1:])
     indices = np.empty(indptr[-1], dtype=np.int32)  # 4 bytes per pair (N < 2^31)
-    _fill_pairs(position, shape, offsets, cell_start, cell_particles, occupied, r2max, indptr,
-                indices)
+    _search_cells(*args, indptr, indices)
     return unsigned(indptr), unsigned(indices)
 
 
