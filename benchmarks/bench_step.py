@@ -3,12 +3,16 @@
 Prints, for each particle count and thread count: particle-steps per second
 (all particles counted), the time per phase per step, PPE iterations and peak
 memory. Compilation is excluded (warm-up steps run first); each size runs in a
-fresh process (see :mod:`mpsflow.bench`), the same code as ``mpsflow bench``.
+fresh process (see :mod:`mpsflow.bench`), the same code as ``mpsflow bench``. With
+``--repeat`` the runs go in rounds (every size and thread count once a round), and
+the thread speed-up of each size is given from the fastest runs and as the median of
+the rounds' paired ratios.
 
     python benchmarks/bench_step.py                                 # 5k, 20k, 100k; 1 thread
     python benchmarks/bench_step.py --sizes 10000 30000 100000 300000 1000000 --threads 1 2
     python benchmarks/bench_step.py --sizes 20000 --preconditioner jacobi --json out.json
-    python benchmarks/bench_step.py --sizes 20000 --threads 1 2 --repeat 3    # best and median
+    python benchmarks/bench_step.py --sizes 20000 --threads 1 2 --repeat 3    # best, median,
+                                                          # paired thread speed-ups
     python benchmarks/bench_step.py --checkpoint results/dam-break/checkpoint.npz  # flowing
 
 A run from rest flatters the step (the first steps of a dam break are a lattice at
@@ -32,7 +36,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=40, help="timed steps per size")
     parser.add_argument("--warmup", type=int, default=5, help="untimed steps first")
     parser.add_argument("--repeat", type=int, default=1,
-                        help="runs per size and thread count (fresh processes); best and median")
+                        help="rounds: runs per size and thread count (fresh processes, "
+                        "interleaved); best and median")
     parser.add_argument("--source", default="ddaf")
     parser.add_argument("--preconditioner", default="amg", choices=["amg", "jacobi", "none"])
     parser.add_argument("--sort-interval", type=int, default=100,
@@ -50,18 +55,17 @@ def main() -> None:
                  "numerics.sort_interval": args.sort_interval}
     print(f"dam break, {args.source}, {args.preconditioner}, rtol {args.rtol:g}; "
           f"{bench.machine()}", flush=True)
-    rows = []
-    for threads in args.threads:
-        for size in args.sizes:
-            rows.append(bench.bench_isolated(size, threads, repeat=args.repeat, steps=args.steps,
-                                             warmup=args.warmup, source=args.source,
-                                             overrides=overrides, checkpoint=args.checkpoint))
-            r = rows[-1]
-            runs = ", ".join(f"{t:.2f}" for t in r["ms_per_step_runs"])
-            print(f"{r['particles']:>9} particles, {threads} thread(s): {r['ms_per_step']:.2f} "
-                  f"ms/step (runs: {runs}), {r['particle_steps_per_second']:,.0f} "
-                  "particle-steps/s", flush=True)
+
+    def report(r: dict) -> None:
+        print(f"{r['particles']:>9} particles, {r['threads']} thread(s): {r['ms_per_step']:.2f} "
+              f"ms/step, {r['particle_steps_per_second']:,.0f} particle-steps/s", flush=True)
+
+    rows = bench.bench_rounds(args.sizes, args.threads, args.repeat, on_run=report,
+                              steps=args.steps, warmup=args.warmup, source=args.source,
+                              overrides=overrides, checkpoint=args.checkpoint)
     print(bench.markdown_table(rows))
+    for line in bench.speedup_lines(rows):
+        print(line)
     for threads in args.threads:
         sel = [r for r in rows if r["threads"] == threads]
         if len(sel) < 2:
@@ -72,7 +76,8 @@ def main() -> None:
         bench.plot_scaling(rows, args.plot)
     if args.json_path:
         atomic_write_text(args.json_path, json.dumps(
-            {"machine": bench.machine(), "settings": overrides, "rows": rows}, indent=1))
+            {"machine": bench.machine(), "settings": overrides, "rows": rows,
+             "speedups": bench.thread_speedups(rows)}, indent=1))
 
 
 if __name__ == "__main__":

@@ -107,12 +107,18 @@ def test_bench_command_reports_throughput_and_phases(tmp_path: Path) -> None:
     from mpsflow.integrator import PHASES
 
     out = tmp_path / "bench.json"
-    result = CliRunner().invoke(main, ["bench", "--sizes", "300", "--threads", "1", "--steps",
+    result = CliRunner().invoke(main, ["bench", "--sizes", "300", "--threads", "1,2", "--steps",
                                        "3", "--warmup", "1", "--repeat", "2", "--json", str(out)])
     assert result.exit_code == 0, result.output
     assert "particle-steps/s" in result.output and "best of 2; median" in result.output
     assert "--checkpoint FILE times a saved, flowing state" in result.output
-    row = json.loads(out.read_text())["rows"][0]
+    assert "2 threads against 1" in result.output and "median of 2 paired runs" in result.output
+    report = json.loads(out.read_text())
+    row = report["rows"][0]
+    two = report["rows"][1]
+    assert two["threads"] == 2 and len(two["ms_per_step_runs"]) == 2
+    (speedup,) = report["speedups"]
+    assert speedup["best"] == pytest.approx(row["ms_per_step"] / two["ms_per_step"])
     # two fresh-process runs: the fastest is reported, the median lies between the runs
     runs = row["ms_per_step_runs"]
     assert len(runs) == 2 and row["ms_per_step"] == min(runs)
@@ -123,6 +129,36 @@ def test_bench_command_reports_throughput_and_phases(tmp_path: Path) -> None:
     assert sum(row["phase_ms_per_step"].values()) <= row["ms_per_step"]
     bad = CliRunner().invoke(main, ["bench", "--source", "xdaf"])
     assert bad.exit_code == 2 and "allowed" in bad.output
+
+
+def test_bench_rounds_interleave_configurations_and_pair_them(monkeypatch) -> None:
+    # every round runs each size once per thread count before the next round starts, so
+    # the runs a speed-up compares are neighbours in time; the speed-ups pair run k of
+    # one thread count with run k of the other
+    from mpsflow import bench
+
+    calls = []
+    times = iter([10.0, 6.0, 40.0, 20.0, 12.0, 5.0, 44.0, 24.0])
+
+    def fake_run(size, threads, kwargs):
+        calls.append((size, threads))
+        return {"particles": size, "threads": threads, "ms_per_step": next(times)}
+
+    monkeypatch.setattr(bench, "_run_isolated", fake_run)
+    rows = bench.bench_rounds([100, 400], [1, 2], repeat=2, steps=3)
+    assert calls == [(100, 1), (100, 2), (400, 1), (400, 2)] * 2
+    assert [(r["threads"], r["particles"]) for r in rows] == [(1, 100), (1, 400), (2, 100),
+                                                              (2, 400)]
+    assert rows[0]["ms_per_step_runs"] == [10.0, 12.0] and rows[0]["ms_per_step"] == 10.0
+    assert rows[2]["ms_per_step_runs"] == [6.0, 5.0] and rows[2]["ms_per_step_median"] == 5.5
+    small, large = bench.thread_speedups(rows)
+    assert small["particles"] == 100 and small["best"] == pytest.approx(10.0 / 5.0)
+    assert small["paired"] == pytest.approx([10.0 / 6.0, 12.0 / 5.0])
+    assert small["paired_median"] == pytest.approx((10.0 / 6.0 + 12.0 / 5.0) / 2)
+    assert large["paired"] == pytest.approx([2.0, 44.0 / 24.0])
+    assert "2 threads against 1: 2.00x" in bench.speedup_lines(rows)[0]
+    with pytest.raises(ValueError, match="repeat"):
+        bench.bench_rounds([100], [1], repeat=0)
 
 
 def test_bench_continues_a_checkpoint(tmp_path: Path) -> None:

@@ -16,7 +16,10 @@ a checkpoint of the flowing phase measures what a run actually costs.
 :func:`bench_isolated` runs one :func:`bench_step` in a fresh process, so that
 the thread count is set before any parallel code runs and the peak memory
 belongs to that size alone; ``baseline_rss_mb`` (the same process before the
-case is built) gives the memory per particle.
+case is built) gives the memory per particle. :func:`bench_rounds` measures several
+sizes and thread counts in interleaved rounds, and :func:`thread_speedups` turns
+them into speed-ups from paired runs: on a shared machine, whose speed drifts over
+minutes, runs of one configuration after the other would compare different moments.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import platform
 import resource
 import statistics
 import time
+from collections.abc import Callable
 from typing import Any
 
 from .integrator import PHASES, PhaseTimer
@@ -103,6 +107,21 @@ def _child(threads: int, kwargs: dict[str, Any]) -> dict[str, Any]:
     return bench_step(**kwargs)
 
 
+def _run_isolated(size: int, threads: int, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """One :func:`bench_step` in a fresh (spawned) process with ``threads`` numba threads."""
+    with mp.get_context("spawn").Pool(1) as pool:
+        return pool.apply(_child, (threads, {"size": size, **kwargs}))
+
+
+def _best_of(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The fastest of ``runs`` (of one configuration), with ``ms_per_step_runs`` (every
+    run, in order) and ``ms_per_step_median`` added."""
+    best = dict(min(runs, key=lambda r: r["ms_per_step"]))
+    best["ms_per_step_runs"] = [r["ms_per_step"] for r in runs]
+    best["ms_per_step_median"] = statistics.median(best["ms_per_step_runs"])
+    return best
+
+
 def bench_isolated(size: int, threads: int, repeat: int = 1, **kwargs: Any) -> dict[str, Any]:
     """:func:`bench_step` in a fresh process with ``threads`` numba threads.
 
@@ -111,17 +130,67 @@ def bench_isolated(size: int, threads: int, repeat: int = 1, **kwargs: Any) -> d
     and ``ms_per_step_median`` added: on a shared machine the best of several runs
     is the steadiest estimate of what the code costs, the median of what a user sees.
     """
+    return bench_rounds([size], [threads], repeat, **kwargs)[0]
+
+
+def bench_rounds(sizes: list[int], threads: list[int], repeat: int = 1,
+                 on_run: Callable[[dict[str, Any]], None] | None = None,
+                 **kwargs: Any) -> list[dict[str, Any]]:
+    """:func:`bench_step` for every size and thread count, each run in a fresh process,
+    in ``repeat`` rounds: every round runs each size once per thread count, the thread
+    counts one after the other, so the configurations compared share the moment.
+
+    Returns a row per (threads, size), in that order: the fastest run, with
+    ``ms_per_step_runs`` (one per round, in round order) and ``ms_per_step_median``.
+    ``on_run`` is called with each run's result as it comes (progress reports).
+    """
     if repeat < 1:
         raise ValueError(f"repeat must be at least 1, got {repeat}")
-    ctx = mp.get_context("spawn")
-    runs = []
+    runs: dict[tuple[int, int], list[dict[str, Any]]] = {(t, n): [] for t in threads
+                                                          for n in sizes}
     for _ in range(repeat):
-        with ctx.Pool(1) as pool:
-            runs.append(pool.apply(_child, (threads, {"size": size, **kwargs})))
-    best = min(runs, key=lambda r: r["ms_per_step"])
-    best["ms_per_step_runs"] = [r["ms_per_step"] for r in runs]
-    best["ms_per_step_median"] = statistics.median(best["ms_per_step_runs"])
-    return best
+        for size in sizes:
+            for n_threads in threads:
+                run = _run_isolated(size, n_threads, kwargs)
+                runs[(n_threads, size)].append(run)
+                if on_run is not None:
+                    on_run(run)
+    return [_best_of(runs[key]) for key in runs]
+
+
+def thread_speedups(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Speed-up of each thread count over the fewest threads measured, per size, from
+    rows of :func:`bench_rounds`: ``best`` is the ratio of the fastest runs and
+    ``paired_median`` the median over rounds of the ratio of the two runs of that round
+    (neighbours in time; the median of the per-round ratios is what a drifting machine
+    disturbs least). ``paired`` lists the per-round ratios.
+    """
+    out = []
+    counts = sorted({r["threads"] for r in rows})
+    for size in dict.fromkeys(r["particles"] for r in rows):
+        by_threads = {r["threads"]: r for r in rows if r["particles"] == size}
+        base = by_threads.get(counts[0])
+        if base is None:
+            continue
+        for n_threads in counts[1:]:
+            other = by_threads.get(n_threads)
+            if other is None:
+                continue
+            paired = [a / b for a, b in zip(base["ms_per_step_runs"],
+                                            other["ms_per_step_runs"], strict=False)]
+            out.append({"particles": size, "threads": n_threads, "base_threads": counts[0],
+                        "best": base["ms_per_step"] / other["ms_per_step"],
+                        "paired_median": statistics.median(paired), "paired": paired})
+    return out
+
+
+def speedup_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """One line per :func:`thread_speedups` entry, for reports."""
+    return [f"{s['particles']:>9} particles: {s['threads']} threads against "
+            f"{s['base_threads']}: {s['best']:.2f}x (fastest runs), {s['paired_median']:.2f}x "
+            f"(median of {len(s['paired'])} paired runs: "
+            + ", ".join(f"{v:.2f}" for v in s["paired"]) + ")"
+            for s in thread_speedups(rows)]
 
 
 def machine() -> str:

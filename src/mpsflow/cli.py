@@ -386,8 +386,9 @@ def study(name: str | None, out_dir: Path | None, reduced: bool, workers: int | 
 @click.option("--warmup", default=5, show_default=True, type=click.IntRange(1),
               help="untimed steps first (compilation, first AMG hierarchy)")
 @click.option("--repeat", default=1, show_default=True, type=click.IntRange(1),
-              help="runs per size and thread count, each in a fresh process; the "
-              "fastest is reported, with the median")
+              help="rounds of runs, each run in a fresh process and every size and "
+              "thread count once a round; the fastest is reported, with the median and, "
+              "for several thread counts, the speed-up of paired runs")
 @click.option("--case", "case_name", default="dam-break", show_default=True,
               help="built-in case")
 @click.option("--source", default="ddaf", show_default=True, help="PPE source term")
@@ -438,27 +439,32 @@ def bench(sizes: str, threads: str | None, steps: int, warmup: int, repeat: int,
         case_name, source = stored.get("name", case_name), stored["numerics"]["source"]
         size_list = [0]  # the checkpoint's own particles
     console.print(f"mpsflow {__version__} bench: {case_name}, {source}; {_bench.machine()}")
-    rows = []
-    for n_threads in thread_list:
-        for size in size_list:
-            label = str(checkpoint) if checkpoint is not None else f"{size} particles"
-            with console.status(f"{label}, {n_threads} thread(s)"):
-                rows.append(_bench.bench_isolated(
-                    size, n_threads, repeat=repeat, steps=steps, warmup=warmup,
-                    case=case_name, source=source, overrides=overrides,
-                    checkpoint=None if checkpoint is None else str(checkpoint)))
-            r = rows[-1]
-            median = f" (median {r['ms_per_step_median']:.2f})" if repeat > 1 else ""
-            console.print(f"{r['particles']:>9} particles  {n_threads} thread(s)  "
-                          f"{r['ms_per_step']:8.2f} ms/step{median}  "
+    total = repeat * len(size_list) * len(thread_list)
+    with console.status(f"run 1 of {total}") as status:
+        done = 0
+
+        def report(r: dict) -> None:
+            nonlocal done
+            done += 1
+            console.print(f"{r['particles']:>9} particles  {r['threads']} thread(s)  "
+                          f"{r['ms_per_step']:8.2f} ms/step  "
                           f"{r['particle_steps_per_second']:>11,.0f} particle-steps/s  "
                           f"PPE {r['ppe_iterations_mean']:.1f} it  {r['peak_rss_mb']:.0f} MB")
+            status.update(f"run {min(done + 1, total)} of {total}")
+
+        rows = _bench.bench_rounds(
+            size_list, thread_list, repeat, on_run=report, steps=steps, warmup=warmup,
+            case=case_name, source=source, overrides=overrides,
+            checkpoint=None if checkpoint is None else str(checkpoint))
     click.echo(_bench.markdown_table(rows))
+    for line in _bench.speedup_lines(rows):
+        click.echo(line)
     if checkpoint is None:
         console.print("timed from the initial state, the cheapest steps of a run (a dam break "
                       "at rest); --checkpoint FILE times a saved, flowing state")
     if json_path is not None:
-        atomic_write_text(json_path, json.dumps({"machine": _bench.machine(), "rows": rows},
+        atomic_write_text(json_path, json.dumps({"machine": _bench.machine(), "rows": rows,
+                                                 "speedups": _bench.thread_speedups(rows)},
                                                 indent=1))
 
 
