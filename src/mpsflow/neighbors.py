@@ -222,8 +222,9 @@ def _search_cells(position, shape, offsets, cell_start, cell_particles, occupied
     candidates lie inside, at unpredictable places once the particles are
     disordered), then the row copied out. The parallel loop runs over occupied cells
     only: over all cells, the thread that got the air above the water had nearly
-    nothing to do. numba allocates the scratch arrays once per thread (hoisted out of
-    the loop).
+    nothing to do. The scratch arrays are allocated once per thread's share of the
+    loop: numba hoists them into the start of the outlined loop body (its parallel
+    diagnostics list them under "Allocation hoisting").
     """
     n, d = position.shape
     counts = np.zeros(n, dtype=np.int64)
