@@ -75,9 +75,10 @@ def pair_difference(field, i, j):
 def squared_distance(position, i, j):
     """|r_j - r_i|^2 of particles i and j (rows of a 1D, 2D or 3D ``position`` array).
 
-    In a kernel compiled without :data:`mpsflow.compiled.FASTMATH` (the pair search, so
-    that its counting and filling passes agree) it is, bit for bit, the value of
-    :func:`squared_distance_rows`; with it, LLVM may fuse a multiply-add.
+    In a kernel compiled without :data:`mpsflow.compiled.FASTMATH` (the pair search and
+    the sub-list filter, so that a pair's membership does not depend on the loop it was
+    tested in) it is, bit for bit, the value of :func:`squared_distance_rows` and of
+    :func:`_candidate_inside`'s distance; with it, LLVM may fuse a multiply-add.
     """
     dx, dy, dz = pair_difference(position, i, j)
     return dx * dx + dy * dy + dz * dz
