@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit, prange
 
 from .compiled import FASTMATH
-from .kernels import mps_weight, quadratic_dw, quadratic_dw_over_r, quadratic_w
+from .kernels import QUADRATIC_SUPPORT, mps_weight, quadratic_dw_over_r, quadratic_w
 from .neighbors import pair_difference, squared_distance
 from .particles import DUMMY, FLUID
 
@@ -135,14 +135,32 @@ def divergence(position, velocity, kind, density, indptr, indices, h, alpha, mas
 
 
 @njit(cache=True, inline="always")
-def sph_laplacian_weight(r, h, alpha, eta):
-    """Pair weight -2 F_ij = -2 r W'(r) / (r^2 + eta^2) >= 0 of the SPH Laplacian (section 5).
+def sph_laplacian_factor(r, h, dw_scale, eta):
+    """-2 r W'(r) / (r^2 + eta^2) times a constant, by the formula alone (section 5).
 
-    Coincident particles (r = 0) get weight 0 (their F_ij is undefined when eta = 0).
+    W'(r) = (alpha_d / h)(3/8 q - 3/4) (:func:`mpsflow.kernels.quadratic_dw`);
+    ``dw_scale`` is its factor alpha_d / h times whatever constant the caller wants
+    in the result (the PPE passes V alpha_d / h), computed once outside the pair loop.
+    On 0 < r < 2h this is the SPH Laplacian's pair weight -2 F_ij > 0; at r >= 2h it
+    is <= 0 and at r = 0 it is -0 (NaN if eta = 0, a division by zero outside numba's
+    parallel kernels), so a caller either selects it (:func:`sph_laplacian_weight`) or
+    keeps only positive values (the PPE assembly). With no test of its own, the pair
+    loops that call it run in SIMD lanes (measured: the PPE assembly's coefficient
+    pass at 20k particles, one thread, 3.73 ms with the tests inside, 1.35 ms without).
     """
-    if r == 0.0:
-        return 0.0
-    return -2.0 * r * quadratic_dw(r, h, alpha) / (r * r + eta * eta)
+    return -2.0 * dw_scale * r * (0.375 * r / h - 0.75) / (r * r + eta * eta)
+
+
+@njit(cache=True, inline="always")
+def sph_laplacian_weight(r, h, dw_scale, eta):
+    """Pair weight -2 F_ij >= 0 of the SPH Laplacian (section 5) times a constant
+    (:func:`sph_laplacian_factor`), 0 outside 0 < r < 2h.
+
+    Coincident particles (r = 0) get weight 0 (their F_ij is undefined when eta = 0);
+    NaN propagates.
+    """
+    f = sph_laplacian_factor(h if r == 0.0 else r, h, dw_scale, eta)
+    return 0.0 if (r == 0.0 or r >= QUADRATIC_SUPPORT * h) else f
 
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
@@ -166,7 +184,7 @@ def sph_laplacian(position, field, kind, indptr, indices, h, alpha, eta, volume)
             r = np.sqrt(r2)
             if r >= 2.0 * h:
                 continue
-            s += volume * sph_laplacian_weight(r, h, alpha, eta) * (field[j] - field[i])
+            s += sph_laplacian_weight(r, h, volume * alpha / h, eta) * (field[j] - field[i])
         out[i] = s
     return out
 

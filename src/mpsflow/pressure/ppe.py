@@ -37,7 +37,7 @@ from numba import get_num_threads, njit, prange
 from ..compiled import FASTMATH
 from ..kernels import mps_weight
 from ..neighbors import squared_distance, unsigned
-from ..operators import sph_laplacian_weight
+from ..operators import sph_laplacian_factor
 from ..particles import DUMMY
 
 LAPLACIAN_SPH: int = 0
@@ -46,12 +46,13 @@ LAPLACIANS: dict[str, int] = {"sph": LAPLACIAN_SPH, "mps": LAPLACIAN_MPS}
 
 
 @njit(cache=True, inline="always")
-def _pair_coefficient(r2, laplacian, h, alpha, eta, volume, re, c_mps):
-    """Laplacian coefficient a_ij >= 0 of a pair at squared distance r2 (0 outside reach)."""
+def _pair_coefficient(r2, laplacian, h, c_sph, eta, re, c_mps):
+    """Laplacian coefficient a_ij of a pair at squared distance r2: V (-2 F_ij) with
+    c_sph = V alpha_d / h (SPH; :func:`~mpsflow.operators.sph_laplacian_factor`, which is
+    not positive outside 0 < r < 2h), or c_mps w_ij (MPS; 0 outside 0 < r < r_e). The
+    caller keeps positive values only."""
     if laplacian == LAPLACIAN_SPH:
-        if r2 >= 4.0 * h * h:
-            return 0.0
-        return volume * sph_laplacian_weight(np.sqrt(r2), h, alpha, eta)
+        return sph_laplacian_factor(np.sqrt(r2), h, c_sph, eta)
     return c_mps * mps_weight(r2, re)
 
 
@@ -61,8 +62,8 @@ _ROLE_DUMMY: int = -2  # not part of the Laplacian
 
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
-def _pair_coefficients(position, role, rows, indptr, indices, laplacian, h, alpha, eta, volume,
-                       re, c_mps, diag_extra, slot_ptr, slots, counts, diagonal, dirichlet_sum):
+def _pair_coefficients(position, role, rows, indptr, indices, laplacian, h, c_sph, eta, re,
+                       c_mps, diag_extra, slot_ptr, slots, counts, diagonal, dirichlet_sum):
     """First pass of the assembly, parallel over rows, each row's pairs in SIMD lanes.
 
     Row r (particle i = rows[r]) has the slots slot_ptr[r] .. slot_ptr[r+1]-1, one
@@ -77,17 +78,20 @@ def _pair_coefficients(position, role, rows, indptr, indices, laplacian, h, alph
     for r in prange(nrow):
         i = rows[r]
         own_dirichlet = role[i] == _ROLE_DIRICHLET
-        q = slot_ptr[r] + 1
+        # pair p's slot is p + shift, in unsigned (modulo 2^64) arithmetic: a signed
+        # cursor would be an index numba wraps around when negative, a select per store
+        # that keeps the loop out of SIMD lanes (measured at 20k particles, one thread:
+        # 2.72 -> 1.40 ms for this pass)
+        shift = np.uint64(slot_ptr[r] + 1) - np.uint64(indptr[i])
         diag = diag_extra
         boundary = 0.0
         kept = 1
         for p in range(indptr[i], indptr[i + 1]):
             uj = role[indices[p]]
             a = _pair_coefficient(squared_distance(position, i, indices[p]), laplacian, h,
-                                  alpha, eta, volume, re, c_mps)
+                                  c_sph, eta, re, c_mps)
             a = a if (a > 0.0 and uj != _ROLE_DUMMY) else 0.0
-            slots[q] = a
-            q += 1
+            slots[p + shift] = a
             diag += a
             boundary += a if (uj < 0 or own_dirichlet) else 0.0
             kept += 1 if (a > 0.0 and uj >= 0 and not own_dirichlet) else 0
@@ -216,6 +220,7 @@ def assemble_ppe(
     if laplacian not in LAPLACIANS:
         raise ValueError(f"unknown laplacian {laplacian!r}; allowed: {', '.join(LAPLACIANS)}")
     code = LAPLACIANS[laplacian]
+    indptr, indices = unsigned(indptr), unsigned(indices)  # the kernels' index types
     dim = position.shape[1]
     c_mps = 2.0 * dim / (lambda_lap * n0_lap)
     dirichlet = np.ascontiguousarray(surface & (kind != DUMMY))
@@ -230,7 +235,7 @@ def assemble_ppe(
     counts = np.empty(rows.shape[0], dtype=np.int64)
     diagonal = np.empty(rows.shape[0])
     dirichlet_sum = np.empty(rows.shape[0])
-    _pair_coefficients(position, role, rows, indptr, indices, code, h, alpha, eta, volume,
+    _pair_coefficients(position, role, rows, indptr, indices, code, h, volume * alpha / h, eta,
                        re_lap, c_mps, compressibility_diagonal, slot_ptr, slots, counts,
                        diagonal, dirichlet_sum)
     row_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
