@@ -8,6 +8,19 @@ part in sums as neighbours, and only where the spec says so.
 
 Sign conventions follow equations.md section 1: for SPH expressions
 ``r_ij = r_i - r_j`` and ``grad_i W_ij = W'(r_ij) r_ij / r_ij``.
+
+**Staged rows.** The divergence and the MPS gradient, whose pair terms gather many
+neighbour values and need a square root and a division, work row by row in two
+loops: the first gathers the neighbours' values (positions, velocities, pressures)
+into short per-thread buffers, with no square root or division; the second
+evaluates the kernel on those contiguous buffers and sums. Where gathered loads are
+emulated (no fast gather instruction, as on AMD Zen 3), LLVM keeps a loop that
+both gathers that much and divides scalar, and the square roots and divisions then
+run one at a time; the contiguous loop runs them in SIMD lanes. Measured at 20k
+particles, one thread, AMD EPYC (Zen 3), from rest / flowing: divergence 1.82 /
+1.83 -> 1.44 / 1.52 ms, MPS gradient 1.71 / 1.88 -> 1.06 / 1.19 ms. (The SPH
+density and the PND, with fewer gathers, run in SIMD lanes as one loop; staged,
+the density was slower: 0.82 -> 0.92 ms.)
 """
 
 from __future__ import annotations
@@ -31,6 +44,16 @@ DIVERGENCE_FORMULAS: dict[str, int] = {"bdaf": BDAF, "ddaf": DDAF, "sdaf": SDAF}
 #: Pressure-gradient forms for :func:`sph_gradient`.
 GRADIENT_DIFFERENCE: int = 0
 GRADIENT_SYMMETRIC: int = 1
+
+
+@njit(cache=True)
+def max_row_length(indptr):
+    """The largest number of pairs in one row of a CSR neighbour list (the size of the
+    staged rows' buffers)."""
+    longest = 0
+    for i in range(indptr.shape[0] - 1):
+        longest = max(longest, np.int64(indptr[i + 1] - indptr[i]))
+    return longest
 
 
 def lattice_constants(l0: float, re: float, dim: int) -> tuple[float, float]:
@@ -100,31 +123,43 @@ def divergence(position, velocity, kind, density, indptr, indices, h, alpha, mas
     Neighbours j are fluid and wall particles (walls carry u = 0); dummy rows are 0.
     With grad_i W_ij = (W'/r) r_ij each pair term is (W'/r) (c_j u_j + c_i u_i) . r_ij
     with r_ij = r_i - r_j and the formula's weights: BDAF c_j = 1/rho_j, c_i = 0;
-    DDAF c_j = 1, c_i = -1; SDAF c_j = 1/rho_j^2, c_i = 1/rho_i^2. The weights are
-    selected, not branched on, so that the pair loop runs in SIMD lanes.
+    DDAF c_j = 1, c_i = -1 (so the term is exactly (u_j - u_i) . r_ij); SDAF
+    c_j = 1/rho_j^2, c_i = 1/rho_i^2, computed once per particle. Staged rows (see the
+    module's docstring): the first loop stages r_ij^2 and the dot product, 0 for a
+    dummy neighbour; the second multiplies by W'/r.
     """
     n, d = position.shape
     out = np.zeros(n)
     bdaf, ddaf = formula == BDAF, formula == DDAF
+    weight = np.empty(n)  # c_j of every particle
+    for i in prange(n):
+        rho = density[i]
+        weight[i] = 1.0 / rho if bdaf else (1.0 if ddaf else 1.0 / (rho * rho))
+    longest = max_row_length(indptr)
     for i in prange(n):
         if kind[i] == DUMMY:
             continue
-        rho_i = density[i]
-        c_i = 0.0 if bdaf else (-1.0 if ddaf else 1.0 / (rho_i * rho_i))
-        s = 0.0
-        for p in range(indptr[i], indptr[i + 1]):
-            j = indices[p]
-            rho_j = density[j]
-            c_j = 1.0 / rho_j if bdaf else (1.0 if ddaf else 1.0 / (rho_j * rho_j))
+        r2 = np.empty(longest)
+        dot = np.empty(longest)
+        c_i = 0.0 if bdaf else (-1.0 if ddaf else weight[i])
+        lo = indptr[i]
+        m = indptr[i + 1] - lo
+        for k in range(m):
+            j = indices[lo + k]
+            c_j = weight[j]
             dx, dy, dz = pair_difference(position, j, i)  # r_ij = r_i - r_j
-            dot = (c_j * velocity[j, 0] + c_i * velocity[i, 0]) * dx
+            t = (c_j * velocity[j, 0] + c_i * velocity[i, 0]) * dx
             if d > 1:  # tests that do not change in the loop (see pair_difference)
-                dot += (c_j * velocity[j, 1] + c_i * velocity[i, 1]) * dy
+                t += (c_j * velocity[j, 1] + c_i * velocity[i, 1]) * dy
             if d > 2:
-                dot += (c_j * velocity[j, 2] + c_i * velocity[i, 2]) * dz
-            term = quadratic_dw_over_r(np.sqrt(dx * dx + dy * dy + dz * dz), h, alpha) * dot
-            s += 0.0 if kind[j] == DUMMY else term
+                t += (c_j * velocity[j, 2] + c_i * velocity[i, 2]) * dz
+            r2[k] = dx * dx + dy * dy + dz * dz
+            dot[k] = 0.0 if kind[j] == DUMMY else t
+        s = 0.0
+        for k in range(m):
+            s += quadratic_dw_over_r(np.sqrt(r2[k]), h, alpha) * dot[k]
         s *= mass
+        rho_i = density[i]
         if formula == BDAF:
             out[i] = s
         elif formula == DDAF:
@@ -237,32 +272,46 @@ def mps_gradient(position, pressure, kind, indptr, indices, re, n0):
     p_hat_i = min(p_i, min_j p_j) over the neighbours within r_e. Fluid and
     wall neighbours (dummies excluded); only fluid rows are computed.
 
-    Both passes over the neighbours select instead of branching, so that they run in
-    SIMD lanes.
+    Staged rows (see the module's docstring): the first loop takes the minimum and
+    stages r_j - r_i, p_j and r^2 (r_e^2, where w = 0, for a dummy and for a coincident
+    particle); the second sums.
     """
     n, d = position.shape
     out = np.zeros((n, d))
+    longest = max_row_length(indptr)
     for i in prange(n):
         if kind[i] != FLUID:
             continue
+        bx = np.empty(longest)
+        by = np.empty(longest)
+        bz = np.empty(longest)
+        r2 = np.empty(longest)
+        p_j = np.empty(longest)
+        lo = indptr[i]
+        m = indptr[i + 1] - lo
         p_hat = pressure[i]
-        for p in range(indptr[i], indptr[i + 1]):
-            j = indices[p]
-            counts = kind[j] != DUMMY and squared_distance(position, i, j) < re * re
+        for k in range(m):
+            j = indices[lo + k]
+            dx, dy, dz = pair_difference(position, i, j)
+            dist2 = dx * dx + dy * dy + dz * dz
+            counts = kind[j] != DUMMY and dist2 < re * re
             p_hat = min(p_hat, pressure[j] if counts else p_hat)
+            bx[k] = dx
+            by[k] = dy
+            bz[k] = dz
+            r2[k] = re * re if (kind[j] == DUMMY or dist2 == 0.0) else dist2
+            p_j[k] = pressure[j]
         gx = 0.0
         gy = 0.0
         gz = 0.0
-        for p in range(indptr[i], indptr[i + 1]):
-            j = indices[p]
-            dx, dy, dz = pair_difference(position, i, j)
-            r2 = dx * dx + dy * dy + dz * dz
-            w = mps_weight(r2, re)  # 0 beyond r_e and at r = 0
-            f = (pressure[j] - p_hat) * w / (r2 if w != 0.0 else 1.0)
-            f = 0.0 if kind[j] == DUMMY else f
-            gx += f * dx
-            gy += f * dy
-            gz += f * dz
+        for k in range(m):
+            # w_ij / r^2 = (r_e / r - 1) / r^2 = (r_e - r) / (r r^2) on 0 < r < r_e
+            r = np.sqrt(r2[k])
+            f = (p_j[k] - p_hat) * (re - r) / (r * r2[k])
+            f = f if r2[k] < re * re else 0.0
+            gx += f * bx[k]
+            gy += f * by[k]
+            gz += f * bz[k]
         out[i, 0] = gx * (d / n0)
         if d > 1:
             out[i, 1] = gy * (d / n0)
