@@ -206,12 +206,14 @@ def test_cli_health_stop_is_one_line_with_status_3(tmp_path: Path) -> None:
 def test_compiled_screens_match_numpy(seed):
     # The per-step screens (health.py, particles.py) are compiled single passes; they
     # must flag exactly what the numpy expressions they replaced flag, NaN and inf included.
-    from mpsflow.health import _fluid_speed_max, _non_finite
-    from mpsflow.particles import WALL, fluid_outside_box
+    from mpsflow.health import _non_finite
+    from mpsflow.particles import ALL_KINDS, WALL, fluid_outside_box, max_speed
 
     rng = np.random.default_rng(seed)
     for _ in range(40):
-        n, d = int(rng.integers(1, 300)), int(rng.integers(2, 4))
+        # sizes beyond one block of max_speed's parallel pass (1024 particles) too
+        n = int(rng.integers(1, 300) if rng.uniform() < 0.8 else rng.integers(1000, 5000))
+        d = int(rng.integers(2, 4))
         pos, vel, p = rng.uniform(-0.2, 1.2, (n, d)), rng.normal(size=(n, d)), rng.normal(size=n)
         for arr in (pos, vel, p):
             hit = rng.uniform(size=arr.shape) < 0.02
@@ -226,10 +228,11 @@ def test_compiled_screens_match_numpy(seed):
                               (kind == FLUID) & ~below_top & (pos[:, -1] < up[-1]))
         finite = np.isfinite(p) & np.isfinite(pos).all(axis=1) & np.isfinite(vel).all(axis=1)
         assert np.array_equal(_non_finite(p, pos, vel), ~finite)
-        v = vel[kind == FLUID]
-        speed = np.sqrt(np.einsum("ij,ij->i", v, v))
-        fastest = _fluid_speed_max(vel, kind)
-        if np.isnan(speed).any():
-            assert np.isnan(fastest)
-        else:
-            np.testing.assert_allclose(fastest, speed.max(initial=0.0), rtol=1e-14)
+        for only, rows in ((FLUID, kind == FLUID), (ALL_KINDS, np.ones(n, dtype=bool))):
+            v = vel[rows]
+            speed = np.sqrt(np.einsum("ij,ij->i", v, v))
+            fastest = max_speed(vel, kind, only)
+            if np.isnan(speed).any():
+                assert np.isnan(fastest)
+            else:
+                np.testing.assert_allclose(fastest, speed.max(initial=0.0), rtol=1e-14)

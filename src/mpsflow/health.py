@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 from numba import njit, prange
 
-from .particles import FLUID, ParticleState, fluid_outside_box
+from .particles import FLUID, ParticleState, fluid_outside_box, max_speed
 
 #: Most events of one kind kept in the list; later ones are only counted.
 MAX_EVENTS_PER_KIND: int = 20
@@ -199,7 +199,7 @@ class HealthMonitor:
     def _check_speed(self, state: ParticleState, step: int, time: float) -> None:
         if self.max_speed is None:
             return
-        if not _fluid_speed_max(state.velocity, state.kind) > self.max_speed:  # the fast path
+        if not max_speed(state.velocity, state.kind, FLUID) > self.max_speed:  # the fast path
             return
         speed = _speeds(state)
         fast = speed > self.max_speed
@@ -339,23 +339,3 @@ def _non_finite(pressure, position, velocity):  # noqa: ANN001, ANN202
                 bad = True
         out[i] = bad
     return out
-
-
-@njit(cache=True, parallel=True)
-def _fluid_speed_max(velocity, kind):  # noqa: ANN001, ANN202
-    """Largest fluid speed (NaN if a fluid velocity is NaN; 0 without fluid)."""
-    n, d = velocity.shape
-    speed2 = np.zeros(n)
-    for i in prange(n):
-        if kind[i] == FLUID:
-            s = 0.0
-            for k in range(d):
-                s += velocity[i, k] * velocity[i, k]
-            speed2[i] = s
-    best = 0.0
-    for i in range(n):
-        if speed2[i] != speed2[i]:
-            return speed2[i]
-        if speed2[i] > best:
-            best = speed2[i]
-    return np.sqrt(best)

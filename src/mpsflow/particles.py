@@ -22,6 +22,42 @@ DUMMY: int = 2
 KIND_NAMES: dict[int, str] = {FLUID: "fluid", WALL: "wall", DUMMY: "dummy"}
 
 
+#: ``max_speed``'s ``only_kind`` for every particle kind.
+ALL_KINDS: int = -1
+
+#: Particles per block of :func:`max_speed`'s parallel pass.
+_SPEED_BLOCK: int = 1024
+
+
+@njit(cache=True, parallel=True)
+def max_speed(velocity, kind, only_kind):  # noqa: ANN001, ANN201
+    """Largest |u_i| over the particles of kind ``only_kind`` (:data:`ALL_KINDS`: all), in
+    one compiled pass parallel over fixed blocks; NaN if one of those velocities is NaN,
+    0 if there are none."""
+    n, d = velocity.shape
+    nblocks = (n + _SPEED_BLOCK - 1) // _SPEED_BLOCK
+    block_max = np.zeros(nblocks)
+    for b in prange(nblocks):
+        top = 0.0
+        for i in range(b * _SPEED_BLOCK, min(n, (b + 1) * _SPEED_BLOCK)):
+            if only_kind != ALL_KINDS and kind[i] != only_kind:
+                continue
+            s = 0.0
+            for k in range(d):
+                s += velocity[i, k] * velocity[i, k]
+            if s != s:
+                top = s
+                break
+            top = max(top, s)
+        block_max[b] = top
+    top = 0.0
+    for b in range(nblocks):
+        if block_max[b] != block_max[b]:
+            return block_max[b]
+        top = max(top, block_max[b])
+    return np.sqrt(top)
+
+
 @njit(cache=True, parallel=True)
 def fluid_outside_box(position, kind, lower, upper, open_top):  # noqa: ANN001, ANN201
     """Mask of the fluid particles outside the box [lower, upper] (one compiled pass).

@@ -36,7 +36,7 @@ from .health import DT_MIN_FRACTION, HealthMonitor, SimulationError
 from .integrator import PHASES, PhaseTimer, Scheme, StepInfo, advance, make_solver, outside_fluid
 from .memory import keep_freed_memory
 from .neighbors import NeighborList, NonFinitePositionError
-from .particles import DUMMY, FLUID, WALL, ParticleState
+from .particles import ALL_KINDS, DUMMY, FLUID, WALL, ParticleState, max_speed
 from .probes import HeightGauge, ProbeRecorder, Sensor
 
 #: dt_max default per metre of spacing (equations.md section 15): 0.01 s/m x l0.
@@ -342,8 +342,7 @@ class Simulation:
         if t.dt_fixed is not None:
             return t.dt_fixed
         dt_max = t.dt_max if t.dt_max is not None else DT_MAX_PER_SPACING * self.spacing
-        vel = self.state.velocity
-        u_max = float(np.sqrt(np.einsum("ij,ij->i", vel, vel).max(initial=0.0)))
+        u_max = float(max_speed(self.state.velocity, self.state.kind, ALL_KINDS))
         if u_max > 0.0:
             return min(dt_max, t.courant * self.spacing / u_max)
         return dt_max
