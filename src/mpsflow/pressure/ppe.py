@@ -61,6 +61,18 @@ _ROLE_DIRICHLET: int = -1  # a free-surface particle: p = 0
 _ROLE_DUMMY: int = -2  # not part of the Laplacian
 
 
+@njit(cache=True)
+def _slot_pointers(indptr, rows):
+    """Start of each row's coefficient slots in :func:`_pair_coefficients`: row r gets one
+    slot more than particle rows[r] has pairs (compiled: numpy's cumulative sum of the
+    unsigned pair counts into signed pointers took 0.16 ms at 20k particles)."""
+    slot_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        slot_ptr[r + 1] = slot_ptr[r] + np.int64(indptr[i + 1] - indptr[i]) + 1
+    return slot_ptr
+
+
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
 def _pair_coefficients(position, role, rows, indptr, indices, laplacian, h, c_sph, eta, re,
                        c_mps, diag_extra, slot_ptr, slots, counts, diagonal, dirichlet_sum):
@@ -229,8 +241,7 @@ def assemble_ppe(
     role = np.full(kind.shape[0], _ROLE_DUMMY, dtype=np.int32)
     role[rows] = np.arange(rows.shape[0], dtype=np.int32)
     role[dirichlet] = _ROLE_DIRICHLET
-    slot_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
-    np.cumsum(indptr[rows + 1] - indptr[rows] + 1, out=slot_ptr[1:])
+    slot_ptr = _slot_pointers(indptr, rows)
     slots = np.empty(slot_ptr[-1])
     counts = np.empty(rows.shape[0], dtype=np.int64)
     diagonal = np.empty(rows.shape[0])
