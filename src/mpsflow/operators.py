@@ -131,8 +131,8 @@ def divergence(position, velocity, kind, density, indptr, indices, h, alpha, mas
     n, d = position.shape
     out = np.zeros(n)
     bdaf, ddaf = formula == BDAF, formula == DDAF
-    weight = np.empty(n)  # c_j of every particle (serial: a contiguous loop in SIMD lanes,
-    for i in range(n):  # and one parallel region less to compile)
+    weight = np.empty(n)  # c_j of every particle
+    for i in prange(n):
         rho = density[i]
         weight[i] = 1.0 / rho if bdaf else (1.0 if ddaf else 1.0 / (rho * rho))
     longest = max_row_length(indptr)
