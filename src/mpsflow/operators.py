@@ -207,6 +207,7 @@ def sph_laplacian(position, field, kind, indptr, indices, h, alpha, eta, volume)
     """
     n = position.shape[0]
     out = np.zeros(n)
+    dw_scale = volume * alpha / h  # V alpha_d / h, the weight's constant
     for i in prange(n):
         if kind[i] == DUMMY:
             continue
@@ -219,7 +220,7 @@ def sph_laplacian(position, field, kind, indptr, indices, h, alpha, eta, volume)
             r = np.sqrt(r2)
             if r >= 2.0 * h:
                 continue
-            s += sph_laplacian_weight(r, h, volume * alpha / h, eta) * (field[j] - field[i])
+            s += sph_laplacian_weight(r, h, dw_scale, eta) * (field[j] - field[i])
         out[i] = s
     return out
 
