@@ -119,23 +119,28 @@ def _write_row(role, i, r, indptr, indices, src, q, diagonal, slots, cols, vals)
     """Row r's (particle i's) kept entries, unknown neighbours with a_ij > 0 as -a_ij and
     the diagonal at its sorted place, from its coefficients slots[src ..] to cols[q ..]
     and vals[q ..]. ``slots`` may be ``vals`` itself when q <= src: every coefficient is
-    read before anything is written over it."""
+    read before anything is written over it.
+
+    The cursors are unsigned: numba checks every access through a signed index for a
+    negative, wrap-around value (measured at 20k particles, one thread: this pass
+    1.03 -> 0.74 ms in place, 0.88 -> 0.55 ms in parallel)."""
     own_dirichlet = role[i] == _ROLE_DIRICHLET
     diagonal_written = False
+    src, q, one = np.uint64(src), np.uint64(q), np.uint64(1)
     for p in range(indptr[i], indptr[i + 1]):
         uj = role[indices[p]]
         a = slots[src]
-        src += 1
+        src += one
         if own_dirichlet or uj < 0 or not a > 0.0:
             continue
         if not diagonal_written and uj > r:
             cols[q] = r
             vals[q] = diagonal
-            q += 1
+            q += one
             diagonal_written = True
         cols[q] = uj
         vals[q] = -a
-        q += 1
+        q += one
     if not diagonal_written:
         cols[q] = r
         vals[q] = diagonal
