@@ -131,10 +131,11 @@ def _insertion_sort(a, lo, hi):
 
 @njit(cache=True, inline="always")
 def _keep(sub_indices, q, end, j, inside):
-    """Write j at cursor q of a row ending at ``end``; the cursor advances if ``inside``."""
+    """Write j at cursor q of a row ending at ``end``; the cursor advances if ``inside``
+    (q and end unsigned, see :func:`_fill_within`)."""
     if q < end:
         sub_indices[q] = j
-        q += inside
+        q += np.uint64(inside)
     return q
 
 
@@ -303,10 +304,15 @@ def _fill_within(indptr, indices, inside, sub_ptr, sub_indices):
     """
     n = indptr.shape[0] - 1
     k = sub_ptr.shape[0]
+    zero = np.uint64(0)
     for i in prange(n):
-        q0, e0 = sub_ptr[0, i], sub_ptr[0, i + 1]
-        q1, e1 = (sub_ptr[1, i], sub_ptr[1, i + 1]) if k > 1 else (0, 0)
-        q2, e2 = (sub_ptr[2, i], sub_ptr[2, i + 1]) if k > 2 else (0, 0)
+        # unsigned cursors: numba checks every signed index for a negative, wrap-around
+        # value (measured at 20k particles, one thread: 0.92 -> 0.66 ms from rest)
+        q0, e0 = np.uint64(sub_ptr[0, i]), np.uint64(sub_ptr[0, i + 1])
+        q1, e1 = ((np.uint64(sub_ptr[1, i]), np.uint64(sub_ptr[1, i + 1])) if k > 1
+                  else (zero, zero))
+        q2, e2 = ((np.uint64(sub_ptr[2, i]), np.uint64(sub_ptr[2, i + 1])) if k > 2
+                  else (zero, zero))
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
             bits = inside[p]
