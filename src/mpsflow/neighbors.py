@@ -203,12 +203,17 @@ def _cell_candidates(c, shape, offsets, cell_start, cell_particles, position, ce
 def _candidate_inside(cand, cand_position, q, position, i, r2max):
     """1 if candidate q (of :func:`_cell_candidates`) lies closer than sqrt(r2max) to
     particle i and is not i itself, else 0; the distance is that of
-    :func:`squared_distance`, bit for bit."""
+    :func:`squared_distance`, bit for bit.
+
+    The two tests are combined with ``&``, not ``and``: Python's ``and`` is a jump, which
+    the compiler kept in the filling pass's flag loop, where a third of the candidates
+    lie inside at unpredictable places (measured on AMD Zen 3, flowing 20k dam break,
+    one thread: filling pass 16.8 -> 8.3 ms, ``find_pairs`` 20.8 -> 12.5 ms)."""
     d = position.shape[1]
     dx = cand_position[0, q] - position[i, 0]
     dy = cand_position[1, q] - position[i, 1] if d > 1 else 0.0
     dz = cand_position[2, q] - position[i, 2] if d > 2 else 0.0
-    return (dx * dx + dy * dy + dz * dz < r2max) and cand[q] != i
+    return (dx * dx + dy * dy + dz * dz < r2max) & (cand[q] != i)
 
 
 @njit(cache=True, parallel=True)
