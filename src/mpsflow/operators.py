@@ -295,12 +295,12 @@ def mps_gradient(position, pressure, kind, indptr, indices, re, n0):
             j = indices[lo + k]
             dx, dy, dz = pair_difference(position, i, j)
             dist2 = dx * dx + dy * dy + dz * dz
-            counts = kind[j] != DUMMY and dist2 < re * re
+            counts = (kind[j] != DUMMY) & (dist2 < re * re)
             p_hat = min(p_hat, pressure[j] if counts else p_hat)
             bx[k] = dx
             by[k] = dy
             bz[k] = dz
-            r2[k] = re * re if (kind[j] == DUMMY or dist2 == 0.0) else dist2
+            r2[k] = re * re if (kind[j] == DUMMY) | (dist2 == 0.0) else dist2
             p_j[k] = pressure[j]
         gx = 0.0
         gy = 0.0
