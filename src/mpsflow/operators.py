@@ -18,7 +18,8 @@ emulated (no fast gather instruction, as on AMD Zen 3), LLVM keeps a loop that
 both gathers that much and divides scalar, and the square roots and divisions then
 run one at a time; the contiguous loop runs them in SIMD lanes. Measured at 20k
 particles, one thread, AMD EPYC (Zen 3), from rest / flowing: divergence 1.82 /
-1.83 -> 1.44 / 1.52 ms, MPS gradient 1.71 / 1.88 -> 1.06 / 1.19 ms. (The SPH
+1.83 -> 1.44 / 1.52 ms, MPS gradient 1.71 / 1.88 -> 0.99-1.04 / 1.17 ms (with its
+staging loop's tests written with ``&`` and ``|``, not jumps). (The SPH
 density and the PND, with fewer gathers, run in SIMD lanes as one loop; staged,
 the density was slower: 0.82 -> 0.92 ms.)
 """
