@@ -39,6 +39,7 @@ from .output import RUN_MARKERS
 from .output import logger as run_logger
 from .pressure.sources import SOURCE_TERMS
 from .simulation import RunResult, Simulation, SimulationError
+from .warmup import compile_worker
 
 console = Console(stderr=True)
 
@@ -183,42 +184,43 @@ def run(case: str | None, settings: tuple[str, ...], out_dir: Path | None, overw
     """
     out: Path | None = None
     sim: Simulation | None = None
-    try:
-        if resume_dir is not None:
-            if case is not None or out_dir is not None:
-                raise ConfigError("--resume DIR continues the run in DIR: give no CASE and "
-                                  "no --out")
-            sim = Simulation.resume(resume_dir, list(settings))
-            out = resume_dir
-        elif case is None:
-            raise ConfigError("give a CASE (see `mpsflow cases`) or --resume DIR")
-        else:
-            config = _load(case, settings)
-            sim = Simulation(config)
-            out = out_dir if out_dir is not None else _default_out(config.name,
-                                                                   config.numerics.source)
-        callbacks = [] if quiet else [ProgressDisplay(sim.config.time.end_time)]
-        if not quiet:
-            what = (f"resuming at step {sim.step_count}, t = {sim.time:.6g} s"
-                    if resume_dir is not None else "")
-            console.print(f"{sim.config.name}: {sim.state.n} particles "
-                          f"({sim.initial_counts['fluid']} fluid), l0 = {sim.spacing:g} m, "
-                          f"source {sim.config.numerics.source}, output {out} {what}".rstrip())
-        with _console_log(quiet, verbose), _stop_on_signals(sim):
-            result = sim.run(out_dir=out, callbacks=callbacks, overwrite=overwrite)
-    except ConfigError as exc:
-        _fail(str(exc))
-    except SimulationError as exc:
-        snap = sim.last_good if sim is not None else None
-        saved = (f"; last good state (step {snap.step}, t = {snap.time:.6g} s) saved: "
-                 f"mpsflow run --resume {out}" if snap is not None and out is not None else "")
-        _fail(f"{exc}{saved}", status=3)
-    except OSError as exc:
-        _fail(f"{exc.filename or ''}: {exc.strerror or exc}")
-    except KeyboardInterrupt:
-        _fail("interrupted" + (f"; last good state saved: mpsflow run --resume {out}"
-                               if out is not None and (out / "checkpoint.npz").exists() else ""),
-              status=130)
+    with compile_worker():  # cold cache: a second process compiles from the far end
+        try:
+            if resume_dir is not None:
+                if case is not None or out_dir is not None:
+                    raise ConfigError("--resume DIR continues the run in DIR: give no CASE and "
+                                      "no --out")
+                sim = Simulation.resume(resume_dir, list(settings))
+                out = resume_dir
+            elif case is None:
+                raise ConfigError("give a CASE (see `mpsflow cases`) or --resume DIR")
+            else:
+                config = _load(case, settings)
+                sim = Simulation(config)
+                out = out_dir if out_dir is not None else _default_out(config.name,
+                                                                       config.numerics.source)
+            callbacks = [] if quiet else [ProgressDisplay(sim.config.time.end_time)]
+            if not quiet:
+                what = (f"resuming at step {sim.step_count}, t = {sim.time:.6g} s"
+                        if resume_dir is not None else "")
+                console.print(f"{sim.config.name}: {sim.state.n} particles "
+                              f"({sim.initial_counts['fluid']} fluid), l0 = {sim.spacing:g} m, "
+                              f"source {sim.config.numerics.source}, output {out} {what}".rstrip())
+            with _console_log(quiet, verbose), _stop_on_signals(sim):
+                result = sim.run(out_dir=out, callbacks=callbacks, overwrite=overwrite)
+        except ConfigError as exc:
+            _fail(str(exc))
+        except SimulationError as exc:
+            snap = sim.last_good if sim is not None else None
+            saved = (f"; last good state (step {snap.step}, t = {snap.time:.6g} s) saved: "
+                     f"mpsflow run --resume {out}" if snap is not None and out is not None else "")
+            _fail(f"{exc}{saved}", status=3)
+        except OSError as exc:
+            _fail(f"{exc.filename or ''}: {exc.strerror or exc}")
+        except KeyboardInterrupt:
+            saved = out is not None and (out / "checkpoint.npz").exists()
+            _fail("interrupted" + (f"; last good state saved: mpsflow run --resume {out}"
+                                   if saved else ""), status=130)
     if result.status == "interrupted":
         click.echo(f"interrupted ({sim.stop_requested}) at step {sim.step_count}, "
                    f"t = {sim.time:.6g} s; checkpoint saved in {out}; resume with: "

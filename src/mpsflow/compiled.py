@@ -16,10 +16,17 @@ Measured on the flowing 20k dam break (one thread): PPE matrix-vector product
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+from collections.abc import Iterator
 from pathlib import Path
 
 from numba.core import caching
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: numba's cache saves stay unlocked
+    fcntl = None  # type: ignore[assignment]
 
 #: numba fastmath flags of the neighbour and matrix-row loops.
 FASTMATH: set[str] = {"reassoc", "contract"}  # numba takes a set (not a frozenset)
@@ -68,3 +75,60 @@ def _install_package_wide_cache_stamp() -> None:
 
 
 _install_package_wide_cache_stamp()
+
+
+#: Name of the lock file, in each numba cache folder, that serialises its saves and loads.
+CACHE_LOCK_NAME: str = "mpsflow-cache.lock"
+
+
+@contextlib.contextmanager
+def cache_folder_lock(folder: str) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on the lock file of numba cache folder ``folder``.
+
+    Without ``fcntl`` (not POSIX), without a folder, or where the lock file cannot
+    be opened, the block runs unlocked, as numba itself does.
+    """
+    handle = None
+    if fcntl is not None and folder:
+        with contextlib.suppress(OSError):
+            handle = open(Path(folder) / CACHE_LOCK_NAME, "a")  # noqa: SIM115 (held below)
+    if handle is None:
+        yield
+        return
+    with handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _install_cache_lock() -> None:
+    """Make numba's cache safe when two processes fill one cache folder at once.
+
+    numba saves a compiled kernel by reading the function's index file, adding the
+    signature with the first free data-file number, writing the index, then the
+    data file. Two processes saving two signatures of one function at the same
+    moment can both pick data file 1: the index then names one signature and the
+    file holds the other's machine code. And a load between a save's index and
+    data writes reads whatever data file 1 held before, possibly a kernel compiled
+    from older sources (numba leaves stale data files to be overwritten). The
+    background compile of :mod:`mpsflow.warmup` makes two processes fill one cache
+    on every cold start, so every save and load of an index entry with its data
+    file runs under :func:`cache_folder_lock` (microseconds when uncontended).
+    """
+    cache_file = caching.IndexDataCacheFile
+    for name in ("save", "load"):
+        original = getattr(cache_file, name, None)
+        if original is None or getattr(original, "_mpsflow", False):
+            continue
+
+        def locked(self, *args, _original=original):  # noqa: ANN001, ANN002, ANN202
+            with cache_folder_lock(getattr(self, "_cache_path", "")):
+                return _original(self, *args)
+
+        locked._mpsflow = True
+        setattr(cache_file, name, locked)
+
+
+_install_cache_lock()

@@ -1,0 +1,126 @@
+"""The cold start's background compile (warmup.py) and the cache lock it relies on (compiled.py).
+
+A second process compiles the kernels of a default run from the last one back, while
+the run compiles from the first; numba's cache is shared between them, so its saves
+and loads are locked. Measured with ``benchmarks/startup.py``: 44-52 s cold without
+the worker, 26-29 s with it, on a 2-core AMD EPYC.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from numba.core import caching
+
+from mpsflow import compiled, warmup
+
+# Lists, in a fresh process, every signature of every mpsflow kernel after a default run,
+# and whether the warmup list's entries are cached.
+_LIST_SIGNATURES = """
+import json, sys
+from numba.core.registry import CPUDispatcher
+from mpsflow import warmup
+warmup.default_run()
+used = []
+for name, module in sorted(sys.modules.items()):
+    if not name.startswith("mpsflow"):
+        continue
+    for attr, value in sorted(vars(module).items()):
+        if isinstance(value, CPUDispatcher) and value.py_func.__module__ == name:
+            used += [[name, attr, repr(tuple(sig))] for sig in value.signatures]
+cached = [warmup.is_cached(e) for e in warmup.load_signatures()]
+print(json.dumps({"used": used, "cached": cached}))
+"""
+
+
+def _python(code: str, **env: str) -> str:
+    """stdout of ``code`` run by this interpreter in a new process, with ``env`` added."""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=dict(os.environ, **env), check=True)
+    return done.stdout
+
+
+def test_signature_list_names_exactly_the_kernels_of_a_default_run() -> None:
+    # The first run fills the cache (if a test before has not). In the second, every kernel is
+    # loaded from it, so no helper is compiled: the kernels with signatures are exactly those
+    # the run calls from Python, the ones the worker must compile.
+    _python("from mpsflow import warmup; warmup.default_run()", MPSFLOW_COMPILE_WORKER="0")
+    report = json.loads(_python(_LIST_SIGNATURES, MPSFLOW_COMPILE_WORKER="0"))
+    listed = [(e.module, e.function, e.args) for e in warmup.load_signatures()]
+    assert len(set(listed)) == len(listed)
+    assert sorted(listed) == sorted(tuple(u) for u in report["used"]), (
+        "the kernels or their argument types changed: rewrite the list with "
+        "`python -m mpsflow.warmup record`")
+    assert report["cached"] == [True] * len(listed)
+
+
+_COMPILE_BACKWARDS = """
+import json
+from mpsflow import warmup
+entries = [e for e in warmup.load_signatures()
+           if e.function in ("_slot_pointers", "_floating_rows", "_diagonal")]
+assert [e.function for e in entries] == ["_slot_pointers", "_floating_rows", "_diagonal"]
+before = [warmup.is_cached(e) for e in entries]
+entries[1].dispatcher().compile(entries[1].arg_types())
+compiled = warmup.compile_backwards(entries)
+print(json.dumps({"before": before, "compiled": [e.function for e in compiled],
+                  "after": [warmup.is_cached(e) for e in entries]}))
+"""
+
+
+def test_worker_compiles_backwards_and_stops_at_the_first_cached_kernel(tmp_path: Path) -> None:
+    report = json.loads(_python(_COMPILE_BACKWARDS, NUMBA_CACHE_DIR=str(tmp_path)))
+    assert report["before"] == [False, False, False]  # an empty cache
+    assert report["compiled"] == ["_diagonal"]  # from the end, up to the cached _floating_rows
+    assert report["after"] == [False, True, True]
+
+
+def test_worker_is_not_wanted_on_a_warm_cache_or_when_switched_off(monkeypatch) -> None:
+    entries = warmup.load_signatures()
+    warmup.default_run()  # every kernel of the list compiled or loaded, so cached
+    assert warmup.is_cached(entries[-1]) is True
+    assert warmup.worker_wanted(entries) is False
+    monkeypatch.setattr(warmup, "is_cached", lambda entry: False)  # as on a cold cache
+    monkeypatch.setattr(warmup, "_usable_cores", lambda: 2)
+    assert warmup.worker_wanted(entries) is True
+    monkeypatch.setenv(warmup.WORKER_ENV, "0")
+    assert warmup.worker_wanted(entries) is False
+    monkeypatch.delenv(warmup.WORKER_ENV)
+    monkeypatch.setattr(warmup, "_usable_cores", lambda: 1)
+    assert warmup.worker_wanted(entries) is False
+
+
+def test_unreadable_signature_list_starts_no_worker(tmp_path: Path) -> None:
+    broken = tmp_path / "signatures.json"
+    broken.write_text(json.dumps([{"module": "mpsflow.operators", "function": "gone",
+                                   "args": "(float64,)"}]))
+    with warmup.compile_worker(broken) as worker:
+        assert worker is None
+    with warmup.compile_worker(tmp_path / "missing.json") as worker:
+        assert worker is None
+
+
+def test_signature_text_round_trips() -> None:
+    for entry in warmup.load_signatures():
+        assert repr(entry.arg_types()) == entry.args
+
+
+@pytest.mark.skipif(compiled.fcntl is None, reason="flock needs POSIX")
+def test_cache_saves_wait_for_the_folder_lock(tmp_path: Path) -> None:
+    cache_file = caching.IndexDataCacheFile(str(tmp_path), "kernel", "stamp")
+    saver = threading.Thread(target=cache_file.save, args=("key", ("machine", "code")))
+    with compiled.cache_folder_lock(str(tmp_path)):
+        saver.start()
+        time.sleep(0.3)
+        assert saver.is_alive()  # blocked on the lock another holder has
+        assert not list(tmp_path.glob("kernel*"))
+    saver.join(timeout=10)
+    assert not saver.is_alive()
+    assert cache_file.load("key") == ("machine", "code")
