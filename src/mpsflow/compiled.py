@@ -22,6 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from numba.core import caching
+from numba.core.cpu import ParallelOptions
 
 try:
     import fcntl
@@ -30,6 +31,16 @@ except ImportError:  # not POSIX: numba's cache saves stay unlocked
 
 #: numba fastmath flags of the neighbour and matrix-row loops.
 FASTMATH: set[str] = {"reassoc", "contract"}  # numba takes a set (not a frozenset)
+
+#: numba's parallel options of every parallel kernel: the explicit ``prange`` loops run
+#: in threads, and nothing else is rewritten. With ``parallel=True`` numba also turns
+#: each array expression (``np.zeros(n)``, ``a * b``) into a parallel loop of its own,
+#: compiled as a separate threaded function, and tries to fuse neighbouring loops; the
+#: kernels' work is all in their ``prange`` loops. Measured on a cold two-step dam-break
+#: run (alternated, 2-core EPYC): 99 -> 94 compilations, 50.1 / 47.7 -> 47.0 / 44.2 s.
+PARALLEL: ParallelOptions = ParallelOptions({
+    "prange": True, "comprehension": False, "reduction": False, "inplace_binop": False,
+    "setitem": False, "numpy": False, "stencil": False, "fusion": False})
 
 PACKAGE_DIR: Path = Path(__file__).resolve().parent
 

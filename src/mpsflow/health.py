@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 from numba import njit, prange
 
+from .compiled import PARALLEL
 from .particles import FLUID, ParticleState, fluid_outside_box, max_speed
 
 #: Most events of one kind kept in the list; later ones are only counted.
@@ -327,7 +328,7 @@ def _speeds(state: ParticleState) -> np.ndarray:
     return np.sqrt(np.einsum("ij,ij->i", v, v))
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=PARALLEL)
 def _non_finite(pressure, position, velocity):  # noqa: ANN001, ANN202
     """Mask of the particles with a NaN or inf in pressure, position or velocity."""
     n, d = position.shape

@@ -29,6 +29,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import operators
+from .compiled import PARALLEL
 from .kernels import QUADRATIC_SUPPORT, quadratic_alpha
 from .neighbors import NeighborList, filter_pairs_multi
 from .particles import DUMMY, FLUID, ParticleState, fluid_outside_box
@@ -170,7 +171,7 @@ class StepInfo:
     rebuilt: bool
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=PARALLEL)
 def _predict(position, velocity, kind, viscous, gravity, viscosity, dt):
     """Explicit step (section 8, step 2) in one pass: u* = u + dt (g + nu lap u) for fluid
     particles, u* = u for the others, and r* = r + dt u* for all (new arrays)."""

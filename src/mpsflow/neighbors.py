@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit, prange
 
+from .compiled import PARALLEL
+
 
 class NonFinitePositionError(ValueError):
     """Positions given to the neighbour search hold NaN or inf; ``indices`` lists the rows."""
@@ -216,7 +218,7 @@ def _candidate_inside(cand, cand_position, q, position, i, r2max):
     return (dx * dx + dy * dy + dz * dz < r2max) & (cand[q] != i)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=PARALLEL)
 def _search_cells(position, shape, offsets, cell_start, cell_particles, occupied, r2max,
                   most, indptr, indices):
     """The pair search, cell by cell over the ``occupied`` cells; ``most`` bounds the
@@ -266,7 +268,7 @@ def _search_cells(position, shape, offsets, cell_start, cell_particles, occupied
     return counts
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=PARALLEL)
 def _count_within(position, indptr, indices, r2max, inside):
     """counts[i, m] = number of j in row i with r_ij^2 < r2max[m], m < 3 (compare, no jump);
     ``inside[p]`` gets pair p's bits (bit m: within radius m) for :func:`_fill_within`.
@@ -301,7 +303,7 @@ def _count_within(position, indptr, indices, r2max, inside):
     return counts
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=PARALLEL)
 def _fill_within(indptr, indices, inside, sub_ptr, sub_indices):
     """Write row i's pairs within radius m (bit m of ``inside``, from :func:`_count_within`)
     to sub_indices[sub_ptr[m, i]:sub_ptr[m, i+1]]: no distance is computed again.
@@ -448,7 +450,7 @@ def morton_order(position: np.ndarray, cell: float, lower: np.ndarray | None = N
     return np.argsort(code, kind="stable")
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=PARALLEL)
 def _max_displacement2(position, reference):
     """max_i |position_i - reference_i|^2 (0 for no particles; NaN if any is NaN)."""
     n = position.shape[0]

@@ -31,7 +31,7 @@ import itertools
 import numpy as np
 from numba import njit, prange
 
-from .compiled import FASTMATH
+from .compiled import FASTMATH, PARALLEL
 from .kernels import QUADRATIC_SUPPORT, mps_weight, quadratic_dw_over_r, quadratic_w
 from .neighbors import pair_difference, squared_distance
 from .particles import DUMMY, FLUID
@@ -77,7 +77,7 @@ def lattice_constants(l0: float, re: float, dim: int) -> tuple[float, float]:
     return n0, moment / n0
 
 
-@njit(cache=True, parallel=True, fastmath=FASTMATH)
+@njit(cache=True, parallel=PARALLEL, fastmath=FASTMATH)
 def pnd(position, kind, indptr, indices, re):
     """Particle number density n_i = sum_{j != i} w(r_ij) (section 3); all kinds count as j."""
     n = position.shape[0]
@@ -92,7 +92,7 @@ def pnd(position, kind, indptr, indices, re):
     return out
 
 
-@njit(cache=True, parallel=True, fastmath=FASTMATH)
+@njit(cache=True, parallel=PARALLEL, fastmath=FASTMATH)
 def sph_density(position, kind, indptr, indices, h, alpha, mass):
     """SPH summation density rho_i = sum_j m W_ij incl. the self term (section 4).
 
@@ -113,7 +113,7 @@ def sph_density(position, kind, indptr, indices, h, alpha, mass):
     return out
 
 
-@njit(cache=True, parallel=True, fastmath=FASTMATH)
+@njit(cache=True, parallel=PARALLEL, fastmath=FASTMATH)
 def divergence(position, velocity, kind, density, indptr, indices, h, alpha, mass, formula):
     """Velocity divergence D_i by BDAF, DDAF or SDAF (section 6, the paper's eqs. 28, 32, 36).
 
@@ -199,7 +199,7 @@ def sph_laplacian_weight(r, h, dw_scale, eta):
     return 0.0 if (r == 0.0 or r >= QUADRATIC_SUPPORT * h) else f
 
 
-@njit(cache=True, parallel=True, fastmath=FASTMATH)
+@njit(cache=True, parallel=PARALLEL, fastmath=FASTMATH)
 def sph_laplacian(position, field, kind, indptr, indices, h, alpha, eta, volume):
     """SPH (Morris / Cummins-Rudman) Laplacian of a scalar field (section 5, the paper's eq. 12).
 
@@ -226,7 +226,7 @@ def sph_laplacian(position, field, kind, indptr, indices, h, alpha, eta, volume)
     return out
 
 
-@njit(cache=True, parallel=True, fastmath=FASTMATH)
+@njit(cache=True, parallel=PARALLEL, fastmath=FASTMATH)
 def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
     """MPS Laplacian <lap phi>_i = 2d/(lambda n0) sum_j (phi_j - phi_i) w_ij (section 3).
 
@@ -266,7 +266,7 @@ def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
     return out
 
 
-@njit(cache=True, parallel=True, fastmath=FASTMATH)
+@njit(cache=True, parallel=PARALLEL, fastmath=FASTMATH)
 def mps_gradient(position, pressure, kind, indptr, indices, re, n0):
     """MPS pressure gradient with p_hat = min (section 3; Koshizuka, Nobe & Oka 1998).
 
@@ -322,7 +322,7 @@ def mps_gradient(position, pressure, kind, indptr, indices, re, n0):
     return out
 
 
-@njit(cache=True, parallel=True, fastmath=FASTMATH)
+@njit(cache=True, parallel=PARALLEL, fastmath=FASTMATH)
 def sph_gradient(position, field, kind, density, indptr, indices, h, alpha, mass, form):
     """SPH gradient of a scalar field (section 6, "discrete adjoints"); fluid rows only.
 
@@ -352,7 +352,7 @@ def sph_gradient(position, field, kind, density, indptr, indices, h, alpha, mass
     return out
 
 
-@njit(cache=True, parallel=True, fastmath=FASTMATH)
+@njit(cache=True, parallel=PARALLEL, fastmath=FASTMATH)
 def collision(position, velocity, kind, indptr, indices, distance, restitution, dt):
     """Collision model of MPS-Basic (section 3) on fluid-fluid and fluid-wall pairs.
 

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit, prange
 
+from .compiled import PARALLEL
+
 FLUID: int = 0
 WALL: int = 1
 DUMMY: int = 2
@@ -29,7 +31,7 @@ ALL_KINDS: int = -1
 _SPEED_BLOCK: int = 1024
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=PARALLEL)
 def max_speed(velocity, kind, only_kind):  # noqa: ANN001, ANN201
     """Largest |u_i| over the particles of kind ``only_kind`` (:data:`ALL_KINDS`: all), in
     one compiled pass parallel over fixed blocks; NaN if one of those velocities is NaN,
@@ -58,7 +60,7 @@ def max_speed(velocity, kind, only_kind):  # noqa: ANN001, ANN201
     return np.sqrt(top)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=PARALLEL)
 def fluid_outside_box(position, kind, lower, upper, open_top):  # noqa: ANN001, ANN201
     """Mask of the fluid particles outside the box [lower, upper] (one compiled pass).
 

@@ -40,7 +40,7 @@ import pyamg
 import scipy.sparse as sp
 from numba import get_num_threads, prange
 
-from ..compiled import FASTMATH
+from ..compiled import FASTMATH, PARALLEL
 from ..neighbors import unsigned
 
 #: Rows per smoother block and entries per partial sum (fixed, so results do not
@@ -170,7 +170,7 @@ def _sum_in_order(partial: np.ndarray) -> float:
     return total
 
 
-@numba.njit(parallel=True, cache=True, fastmath=FASTMATH)
+@numba.njit(parallel=PARALLEL, cache=True, fastmath=FASTMATH)
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
     """sum(a * b), added in fixed blocks so the result is independent of the threads."""
     n = a.shape[0]
@@ -203,7 +203,7 @@ def _spmv_rows(ptr, idx, val, row0, x, b, out, mode, lo, hi):  # noqa: ANN001, A
             out[i] = b[i] - s
 
 
-@numba.njit(parallel=True, cache=True, fastmath=FASTMATH)
+@numba.njit(parallel=PARALLEL, cache=True, fastmath=FASTMATH)
 def _spmv(ptr, idx, val, row0, x, b, out, mode):  # noqa: ANN001, ANN202
     """out = M x, out += M x or out = b - M x (``mode``) for the stacked CSR matrix M
     whose row pointers start at ptr[row0]; rows shared out in blocks of ``BLOCK``."""
@@ -238,7 +238,7 @@ def _diagonal(ptr, idx, val, row0, n):  # noqa: ANN001, ANN202
     return inv_diag, lower_end
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=PARALLEL)
 def _fine_arrays(ptr, idx, val):  # noqa: ANN001, ANN202
     """The values of the matrix being solved in :data:`PRECONDITIONER_DTYPE`, and
     :func:`_row_diagonal` of each of its rows, in one pass parallel over rows."""
@@ -264,7 +264,7 @@ def _backward_block(ptr, idx, val, row0, inv_diag, b, x, x_old, lo, hi):  # noqa
         x[i] += (b[i] - s) * inv_diag[i]
 
 
-@numba.njit(parallel=True, cache=True, fastmath=FASTMATH)
+@numba.njit(parallel=PARALLEL, cache=True, fastmath=FASTMATH)
 def _backward_sweep(ptr, idx, val, row0, inv_diag, b, x, x_old):  # noqa: ANN001, ANN202
     """One backward hybrid Gauss-Seidel sweep on A x = b: Gauss-Seidel inside fixed row
     blocks, last row first, and Jacobi across them, reading ``x_old``, a copy of x from
@@ -295,7 +295,7 @@ def _forward_block(ptr, idx, val, row0, inv_diag, lower_end, b, x, lo, hi):  # n
         x[i] = (b[i] - s) * inv_diag[i]
 
 
-@numba.njit(parallel=True, cache=True, fastmath=FASTMATH)
+@numba.njit(parallel=PARALLEL, cache=True, fastmath=FASTMATH)
 def _forward_sweep_from_zero(ptr, idx, val, row0, inv_diag, lower_end, b, x):  # noqa: ANN001, ANN202
     """One forward hybrid Gauss-Seidel sweep on A x = b from x = 0 (the pre-smoother).
 
@@ -433,7 +433,7 @@ def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
     out[:] = xs[:sizes[0]]
 
 
-@numba.njit(parallel=True, cache=True, fastmath=FASTMATH)
+@numba.njit(parallel=PARALLEL, cache=True, fastmath=FASTMATH)
 def _cg_update(alpha, d, q, x, r):  # noqa: ANN001, ANN202
     """x += alpha d, r -= alpha q; returns r.r (fixed-block sums, like :func:`_dot`)."""
     n = x.shape[0]
@@ -449,7 +449,7 @@ def _cg_update(alpha, d, q, x, r):  # noqa: ANN001, ANN202
     return _sum_in_order(partial)
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(parallel=PARALLEL, cache=True)
 def _xpay(x, beta, y):  # noqa: ANN001, ANN202
     """y = x + beta y."""
     for i in prange(y.shape[0]):

@@ -34,7 +34,7 @@ import numpy as np
 import scipy.sparse as sp
 from numba import get_num_threads, njit, prange
 
-from ..compiled import FASTMATH
+from ..compiled import FASTMATH, PARALLEL
 from ..kernels import mps_weight
 from ..neighbors import squared_distance, unsigned
 from ..operators import sph_laplacian_factor
@@ -73,7 +73,7 @@ def _slot_pointers(indptr, rows):
     return slot_ptr
 
 
-@njit(cache=True, parallel=True, fastmath=FASTMATH)
+@njit(cache=True, parallel=PARALLEL, fastmath=FASTMATH)
 def _pair_coefficients(position, role, rows, indptr, indices, laplacian, h, c_sph, eta, re,
                        c_mps, diag_extra, slot_ptr, slots, counts, diagonal, dirichlet_sum):
     """First pass of the assembly, parallel over rows, each row's pairs in SIMD lanes.
@@ -156,7 +156,7 @@ def _write_rows_in_place(role, rows, indptr, indices, slot_ptr, row_ptr, diagona
                    diagonal[r], vals, cols, vals)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=PARALLEL)
 def _write_rows_parallel(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, slots, cols,
                          vals):
     """Second pass on several threads: each row's kept entries go from its slots in
