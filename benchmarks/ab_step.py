@@ -1,0 +1,148 @@
+"""Same-process A/B of the dam-break step: a baseline source tree against this one, step by step.
+
+The shared machines drift in speed by up to 2x within minutes (docs/performance.md), so
+runs in separate processes, even alternated, compare time windows as much as code. This
+script imports the baseline's package under another name (``mpsflow_baseline``) beside
+``mpsflow`` in one process, builds the same case in both and alternates single steps
+(baseline then this tree, then the other way round, and so on). Each step of one runs
+next to a step of the other, so the drift cancels in the paired per-step ratios. It
+prints, for the whole step and each phase, the median time of both and the median of
+the paired ratios with a bootstrap 95 % interval, and how far the two pressure fields
+are apart at the end.
+
+    git worktree add --detach /tmp/base <rev>
+    python benchmarks/ab_step.py /tmp/base/src --size 20000 --threads 1
+    python benchmarks/ab_step.py /tmp/base/src --threads 2 --json ab.json
+    python benchmarks/ab_step.py /tmp/base/src --checkpoint flow/checkpoint.npz --steps 100
+
+The baseline copy (imports renamed) is kept in a folder of the system's temporary
+directory named after the baseline's path, so that numba's cache of its kernels
+survives between invocations; only files whose text changed are rewritten.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import importlib
+import json
+import re
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numba
+import numpy as np
+
+BASELINE = "mpsflow_baseline"
+
+
+def baseline_copy(src: Path) -> Path:
+    """Copy ``src``/mpsflow to a package named :data:`BASELINE`; return the folder holding it."""
+    package = src / "mpsflow"
+    if not (package / "__init__.py").exists():
+        raise SystemExit(f"error: {src} holds no mpsflow package (give a tree's src folder)")
+    tag = hashlib.sha256(str(package.resolve()).encode()).hexdigest()[:12]
+    root = Path(tempfile.gettempdir()) / f"mpsflow-ab-{tag}"
+    rename = re.compile(r"\b(from|import) mpsflow\b")
+    for path in package.rglob("*"):
+        if "__pycache__" in path.parts or not path.is_file():
+            continue
+        target = root / BASELINE / path.relative_to(package)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if path.suffix == ".py":
+            text = rename.sub(rf"\1 {BASELINE}", path.read_text())
+            if not target.exists() or target.read_text() != text:
+                target.write_text(text)
+        elif not target.exists() or target.read_bytes() != path.read_bytes():
+            target.write_bytes(path.read_bytes())
+    return root
+
+
+def make_simulation(package: str, size: int, checkpoint: str | None, warmup: int) -> Any:
+    """The dam break at ``size`` particles (or the checkpoint's state) in ``package``, warmed up."""
+    simulation = importlib.import_module(f"{package}.simulation")
+    if checkpoint is not None:
+        sim = simulation.Simulation.from_checkpoint(checkpoint)
+    else:
+        cases = importlib.import_module(f"{package}.cases")
+        sim = simulation.Simulation(cases.case_config("dam-break",
+                                                      {"particles.target_count": size}))
+    for _ in range(warmup):
+        sim.step()
+    return sim
+
+
+def timed_step(sim: Any) -> dict[str, float]:
+    """One step of ``sim``: wall time and the time of each phase, in ms."""
+    before = dict(sim.timer.seconds)
+    start = time.perf_counter()
+    sim.step()
+    wall = time.perf_counter() - start
+    times = {name: 1e3 * (value - before.get(name, 0.0))
+             for name, value in sim.timer.seconds.items()}
+    times["step"] = 1e3 * wall
+    return times
+
+
+def ratio_interval(ratios: np.ndarray, rng: np.random.Generator, draws: int = 2000
+                   ) -> tuple[float, float]:
+    """Bootstrap 95 % interval of the median of ``ratios``."""
+    medians = np.median(rng.choice(ratios, size=(draws, ratios.size)), axis=1)
+    return float(np.percentile(medians, 2.5)), float(np.percentile(medians, 97.5))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("baseline_src", type=Path, help="the baseline tree's src folder")
+    parser.add_argument("--size", type=int, default=20000, help="particles (about)")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--steps", type=int, default=40, help="timed steps of each")
+    parser.add_argument("--warmup", type=int, default=5, help="untimed steps of each first")
+    parser.add_argument("--checkpoint", default=None,
+                        help="start both from this checkpoint instead (e.g. a flowing state)")
+    parser.add_argument("--json", type=Path, default=None, help="also write the results here")
+    args = parser.parse_args()
+    sys.path.insert(0, str(baseline_copy(args.baseline_src)))
+    numba.set_num_threads(args.threads)
+    packages = (BASELINE, "mpsflow")
+    sims = {p: make_simulation(p, args.size, args.checkpoint, args.warmup) for p in packages}
+    rows: dict[str, list[dict[str, float]]] = {p: [] for p in packages}
+    for k in range(args.steps):
+        for p in (packages if k % 2 == 0 else packages[::-1]):
+            rows[p].append(timed_step(sims[p]))
+    rng = np.random.default_rng(0)
+    names = ["step"] + [n for n in rows["mpsflow"][0] if n != "step"]
+    result: dict[str, Any] = {"particles": sims["mpsflow"].state.n, "threads": args.threads,
+                              "steps": args.steps, "checkpoint": args.checkpoint, "phases": {}}
+    print(f"{result['particles']} particles, {args.threads} thread(s), {args.steps} steps "
+          f"each, alternated; baseline {args.baseline_src}")
+    print(f"{'':14s} {'baseline ms':>12s} {'this ms':>10s}   this/baseline (median, 95 %)")
+    for name in names:
+        old = np.array([r.get(name, 0.0) for r in rows[BASELINE]])
+        new = np.array([r.get(name, 0.0) for r in rows["mpsflow"]])
+        if old.min() <= 0.0:
+            continue
+        ratios = new / old
+        low, high = ratio_interval(ratios, rng)
+        median = float(np.median(ratios))
+        result["phases"][name] = {"baseline_ms": float(np.median(old)),
+                                  "ms": float(np.median(new)), "ratio": median,
+                                  "ratio_95": [low, high]}
+        print(f"{name:14s} {np.median(old):12.3f} {np.median(new):10.3f}   "
+              f"{median:.4f} ({low:.4f}-{high:.4f})")
+    old_p = sims[BASELINE].state.pressure
+    new_p = sims["mpsflow"].state.pressure
+    same = old_p.shape == new_p.shape
+    gap = float(np.abs(old_p - new_p).max() / max(np.abs(old_p).max(), 1e-300)) if same else None
+    result["pressure_max_relative_difference"] = gap
+    print("pressure after the steps, max |this - baseline| / max |baseline|: "
+          + (f"{gap:.3g}" if same else "particle counts differ"))
+    if args.json is not None:
+        args.json.write_text(json.dumps(result, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
