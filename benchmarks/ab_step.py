@@ -14,6 +14,11 @@ are apart at the end.
     python benchmarks/ab_step.py /tmp/base/src --size 20000 --threads 1
     python benchmarks/ab_step.py /tmp/base/src --threads 2 --json ab.json
     python benchmarks/ab_step.py /tmp/base/src --checkpoint flow/checkpoint.npz --steps 100
+    python benchmarks/ab_step.py --threads 2 --baseline-threads 1   # this tree, thread speed-up
+
+Without a baseline tree both simulations run this tree's code; with
+``--baseline-threads`` the baseline steps run on that many threads (numba's thread count
+is set before each step), which measures the thread speed-up the same way.
 
 The baseline copy (imports renamed) is kept in a folder of the system's temporary
 directory named after the baseline's path, so that numba's cache of its kernels
@@ -96,29 +101,41 @@ def ratio_interval(ratios: np.ndarray, rng: np.random.Generator, draws: int = 20
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("baseline_src", type=Path, help="the baseline tree's src folder")
+    parser.add_argument("baseline_src", type=Path, nargs="?", default=None,
+                        help="the baseline tree's src folder (default: this tree)")
     parser.add_argument("--size", type=int, default=20000, help="particles (about)")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--baseline-threads", type=int, default=None,
+                        help="threads of the baseline's steps (default: --threads)")
     parser.add_argument("--steps", type=int, default=40, help="timed steps of each")
     parser.add_argument("--warmup", type=int, default=5, help="untimed steps of each first")
     parser.add_argument("--checkpoint", default=None,
                         help="start both from this checkpoint instead (e.g. a flowing state)")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = parser.parse_args()
+    if args.baseline_src is None:
+        args.baseline_src = Path(__file__).resolve().parents[1] / "src"
     sys.path.insert(0, str(baseline_copy(args.baseline_src)))
-    numba.set_num_threads(args.threads)
     packages = (BASELINE, "mpsflow")
-    sims = {p: make_simulation(p, args.size, args.checkpoint, args.warmup) for p in packages}
+    threads = {BASELINE: args.baseline_threads or args.threads, "mpsflow": args.threads}
+    sims = {}
+    for p in packages:
+        numba.set_num_threads(threads[p])
+        sims[p] = make_simulation(p, args.size, args.checkpoint, args.warmup)
     rows: dict[str, list[dict[str, float]]] = {p: [] for p in packages}
     for k in range(args.steps):
         for p in (packages if k % 2 == 0 else packages[::-1]):
+            numba.set_num_threads(threads[p])
             rows[p].append(timed_step(sims[p]))
     rng = np.random.default_rng(0)
     names = ["step"] + [n for n in rows["mpsflow"][0] if n != "step"]
     result: dict[str, Any] = {"particles": sims["mpsflow"].state.n, "threads": args.threads,
-                              "steps": args.steps, "checkpoint": args.checkpoint, "phases": {}}
-    print(f"{result['particles']} particles, {args.threads} thread(s), {args.steps} steps "
-          f"each, alternated; baseline {args.baseline_src}")
+                              "baseline_threads": threads[BASELINE], "steps": args.steps,
+                              "baseline": str(args.baseline_src),
+                              "checkpoint": args.checkpoint, "phases": {}}
+    print(f"{result['particles']} particles, {args.steps} steps each, alternated; baseline "
+          f"{args.baseline_src} on {threads[BASELINE]} thread(s), this tree on "
+          f"{args.threads}")
     print(f"{'':14s} {'baseline ms':>12s} {'this ms':>10s}   this/baseline (median, 95 %)")
     for name in names:
         old = np.array([r.get(name, 0.0) for r in rows[BASELINE]])
