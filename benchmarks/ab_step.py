@@ -92,11 +92,21 @@ def timed_step(sim: Any) -> dict[str, float]:
     return times
 
 
-def ratio_interval(ratios: np.ndarray, rng: np.random.Generator, draws: int = 2000
-                   ) -> tuple[float, float]:
-    """Bootstrap 95 % interval of the median of ``ratios``."""
-    medians = np.median(rng.choice(ratios, size=(draws, ratios.size)), axis=1)
-    return float(np.percentile(medians, 2.5)), float(np.percentile(medians, 97.5))
+def paired_ratios(old: np.ndarray, new: np.ndarray, rng: np.random.Generator,
+                  draws: int = 2000) -> dict[str, Any]:
+    """The median of the per-step ratios new/old and the ratio of the totals, each with a
+    bootstrap 95 % interval (the steps resampled in pairs). The median is the steadier
+    figure; the totals count the rare expensive steps (a neighbour-list rebuild, an AMG
+    build) at their rate."""
+    ratios = new / old
+    picks = rng.integers(0, ratios.size, size=(draws, ratios.size))
+    medians = np.median(ratios[picks], axis=1)
+    totals = new[picks].sum(axis=1) / old[picks].sum(axis=1)
+    return {"median": float(np.median(ratios)),
+            "median_95": [float(np.percentile(medians, 2.5)),
+                          float(np.percentile(medians, 97.5))],
+            "total": float(new.sum() / old.sum()),
+            "total_95": [float(np.percentile(totals, 2.5)), float(np.percentile(totals, 97.5))]}
 
 
 def main() -> None:
@@ -136,20 +146,22 @@ def main() -> None:
     print(f"{result['particles']} particles, {args.steps} steps each, alternated; baseline "
           f"{args.baseline_src} on {threads[BASELINE]} thread(s), this tree on "
           f"{args.threads}")
-    print(f"{'':14s} {'baseline ms':>12s} {'this ms':>10s}   this/baseline (median, 95 %)")
+    print(f"{'medians, ms':14s} {'baseline':>9s} {'this':>9s}   this/baseline: median of the "
+          "per-step ratios (95 %); ratio of the means (95 %)")
     for name in names:
         old = np.array([r.get(name, 0.0) for r in rows[BASELINE]])
         new = np.array([r.get(name, 0.0) for r in rows["mpsflow"]])
         if old.min() <= 0.0:
             continue
-        ratios = new / old
-        low, high = ratio_interval(ratios, rng)
-        median = float(np.median(ratios))
+        ratio = paired_ratios(old, new, rng)
         result["phases"][name] = {"baseline_ms": float(np.median(old)),
-                                  "ms": float(np.median(new)), "ratio": median,
-                                  "ratio_95": [low, high]}
-        print(f"{name:14s} {np.median(old):12.3f} {np.median(new):10.3f}   "
-              f"{median:.4f} ({low:.4f}-{high:.4f})")
+                                  "ms": float(np.median(new)),
+                                  "baseline_mean_ms": float(old.mean()),
+                                  "mean_ms": float(new.mean()), **ratio}
+        (m0, m1), (t0, t1) = ratio["median_95"], ratio["total_95"]
+        print(f"{name:14s} {np.median(old):9.3f} {np.median(new):9.3f}   "
+              f"{ratio['median']:.4f} ({m0:.4f}-{m1:.4f}); {ratio['total']:.4f} "
+              f"({t0:.4f}-{t1:.4f})")
     old_p = sims[BASELINE].state.pressure
     new_p = sims["mpsflow"].state.pressure
     same = old_p.shape == new_p.shape
