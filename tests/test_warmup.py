@@ -3,7 +3,8 @@
 A second process compiles the kernels of a default run from the last one back, while
 the run compiles from the first; numba's cache is shared between them, so its saves
 and loads are locked. Measured with ``benchmarks/startup.py``: 44-52 s cold without
-the worker, 26-29 s with it, on a 2-core AMD EPYC.
+the worker, 26-29 s with it, on a 2-core AMD EPYC. The slowest test here makes such a
+cold run (about a minute of CPU time on two cores).
 """
 
 from __future__ import annotations
@@ -124,3 +125,27 @@ def test_cache_saves_wait_for_the_folder_lock(tmp_path: Path) -> None:
     saver.join(timeout=10)
     assert not saver.is_alive()
     assert cache_file.load("key") == ("machine", "code")
+
+
+def _run_dam_break(out: Path, cache: Path | None, worker: str) -> str:
+    """probes.csv of a two-step ``mpsflow run dam-break`` with numba's cache in ``cache``
+    (None: this process's cache)."""
+    env = dict(os.environ, **{warmup.WORKER_ENV: worker})
+    if cache is not None:
+        env["NUMBA_CACHE_DIR"] = str(cache)
+    subprocess.run([sys.executable, "-m", "mpsflow.cli", "run", "dam-break", "--set",
+                    "time.end_time=1e-4", "--out", str(out), "--quiet"], check=True, env=env)
+    return (out / "probes.csv").read_text()
+
+
+def test_cold_run_with_the_worker_fills_a_cache_that_later_runs_trust(tmp_path: Path) -> None:
+    # A cold run (empty cache, the worker compiling from the far end) gives the results of a
+    # run on the default cache; every kernel of the list is then cached, and a second run
+    # on that cache, loading what the two processes saved, gives them again.
+    reference = _run_dam_break(tmp_path / "reference", None, "0")
+    cache = tmp_path / "cold-cache"
+    assert _run_dam_break(tmp_path / "cold", cache, "1") == reference
+    check = "from mpsflow import warmup; print(all(warmup.is_cached(e) " \
+            "for e in warmup.load_signatures()))"
+    assert _python(check, NUMBA_CACHE_DIR=str(cache)).strip() == "True"
+    assert _run_dam_break(tmp_path / "warm", cache, "1") == reference
