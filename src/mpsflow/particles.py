@@ -31,31 +31,51 @@ ALL_KINDS: int = -1
 _SPEED_BLOCK: int = 1024
 
 
+@njit(cache=True, inline="always")
+def row_components(field, i):  # noqa: ANN001, ANN201
+    """Components (x, y, z) of row i of an (N, d) array, d = 1, 2 or 3; 0 beyond d.
+
+    The per-particle screens read rows through it rather than looping over the
+    dimension, so that their loops run in SIMD lanes (the tests on d are the same for
+    every row: LLVM makes one loop per dimension), as the neighbour loops do with
+    :func:`mpsflow.neighbors.pair_difference`.
+    """
+    d = field.shape[1]
+    x = field[i, 0]
+    y = field[i, 1] if d > 1 else 0.0
+    z = field[i, 2] if d > 2 else 0.0
+    return x, y, z
+
+
 @njit(cache=True, parallel=PARALLEL)
 def max_speed(velocity, kind, only_kind):  # noqa: ANN001, ANN201
     """Largest |u_i| over the particles of kind ``only_kind`` (:data:`ALL_KINDS`: all), in
     one compiled pass parallel over fixed blocks; NaN if one of those velocities is NaN,
-    0 if there are none."""
-    n, d = velocity.shape
+    0 if there are none.
+
+    Each block's loop has no jumps (the kind test and the NaN flag are selects), so it
+    runs in SIMD lanes: 38 -> 21 us at 20k particles against a loop over the dimension
+    with an early exit on NaN.
+    """
+    n = velocity.shape[0]
     nblocks = (n + _SPEED_BLOCK - 1) // _SPEED_BLOCK
     block_max = np.zeros(nblocks)
+    block_nan = np.zeros(nblocks, dtype=np.uint8)
     for b in prange(nblocks):
         top = 0.0
+        nan = False
         for i in range(b * _SPEED_BLOCK, min(n, (b + 1) * _SPEED_BLOCK)):
-            if only_kind != ALL_KINDS and kind[i] != only_kind:
-                continue
-            s = 0.0
-            for k in range(d):
-                s += velocity[i, k] * velocity[i, k]
-            if s != s:
-                top = s
-                break
-            top = max(top, s)
+            vx, vy, vz = row_components(velocity, i)
+            s = vx * vx + vy * vy + vz * vz
+            s = s if (only_kind == ALL_KINDS) | (kind[i] == only_kind) else 0.0
+            nan |= s != s
+            top = s if s > top else top
         block_max[b] = top
+        block_nan[b] = nan
     top = 0.0
     for b in range(nblocks):
-        if block_max[b] != block_max[b]:
-            return block_max[b]
+        if block_nan[b]:
+            return np.nan
         top = max(top, block_max[b])
     return np.sqrt(top)
 
@@ -66,23 +86,22 @@ def fluid_outside_box(position, kind, lower, upper, open_top):  # noqa: ANN001, 
 
     A non-finite coordinate counts as outside. With ``open_top`` the last coordinate
     has no upper bound and only particles below ``upper[-1]`` are reported (a particle
-    beyond a side wall but above the walls' top is not inside a wall).
+    beyond a side wall but above the walls' top is not inside a wall). The tests are
+    combined with ``&`` and ``|`` (no jumps; 56-66 -> 48 us at 20k particles).
     """
     n, d = position.shape
+    last = d - 1
     out = np.zeros(n, dtype=np.bool_)
     for i in prange(n):
-        if kind[i] != FLUID:
-            continue
-        inside = True
-        for k in range(d):
-            x = position[i, k]
-            above = not (open_top and k == d - 1) and not x <= upper[k]
-            if above or not x >= lower[k]:
-                inside = False
-        if open_top:
-            out[i] = not inside and position[i, d - 1] < upper[d - 1]
-        else:
-            out[i] = not inside
+        x, y, _ = row_components(position, i)
+        top = position[i, last]
+        inside = (top >= lower[last]) & ((top <= upper[last]) | open_top)
+        if d > 1:
+            inside &= (x >= lower[0]) & (x <= upper[0])
+        if d > 2:
+            inside &= (y >= lower[1]) & (y <= upper[1])
+        below = (not open_top) | (top < upper[last])
+        out[i] = (kind[i] == FLUID) & (not inside) & below
     return out
 
 
