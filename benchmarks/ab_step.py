@@ -81,7 +81,7 @@ def make_simulation(package: str, size: int, checkpoint: str | None, warmup: int
 
 
 def timed_step(sim: Any) -> dict[str, float]:
-    """One step of ``sim``: wall time and the time of each phase, in ms."""
+    """One step of ``sim``: wall time, the time of each phase and the rest ("other"), in ms."""
     before = dict(sim.timer.seconds)
     start = time.perf_counter()
     sim.step()
@@ -89,6 +89,7 @@ def timed_step(sim: Any) -> dict[str, float]:
     times = {name: 1e3 * (value - before.get(name, 0.0))
              for name, value in sim.timer.seconds.items()}
     times["step"] = 1e3 * wall
+    times["other"] = times["step"] - sum(v for k, v in times.items() if k != "step")
     return times
 
 
