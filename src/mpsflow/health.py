@@ -266,7 +266,7 @@ class HealthMonitor:
         """Wall crossings among the particles in the state and those just removed (a particle
         that went through a wall and left the domain in the same step still counts)."""
         mask = self.beyond_walls(state)
-        self.crossed_now = int(mask.sum())
+        self.crossed_now = int(np.count_nonzero(mask))
         ids = [int(i) for i in state.ids[mask]]
         positions = state.position[mask]
         if removed_ids.size and self.tank_bounds is not None:

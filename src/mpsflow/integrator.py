@@ -186,6 +186,46 @@ def _predict(position, velocity, kind, viscous, gravity, viscosity, dt):
     return u_star, r_star
 
 
+@njit(cache=True)
+def _solve_inputs(rows, surface, rhs, pressure):  # noqa: ANN001, ANN202
+    """The PPE's right-hand side and warm start on its unknowns ``rows`` (section 8,
+    step 4): the source term and the last pressure, 0 on surface rows (p = 0 there).
+
+    One compiled pass instead of numpy's fancy indexing and two ``where`` (87 us at 20k
+    particles); the same values."""
+    m = rows.shape[0]
+    b = np.empty(m)
+    x0 = np.empty(m)
+    for k in range(m):
+        i = rows[k]
+        b[k] = 0.0 if surface[i] else rhs[i]
+        x0[k] = 0.0 if surface[i] else pressure[i]
+    return b, x0
+
+
+@njit(cache=True)
+def _pressure_field(rows, x, n, clip_negative):  # noqa: ANN001, ANN202
+    """Pressure of all ``n`` particles from the PPE solution ``x`` on ``rows``: 0 elsewhere
+    and, with ``clip_negative``, 0 where negative (a NaN stays NaN, as with
+    ``np.maximum``, so the health check sees it)."""
+    pressure = np.zeros(n)
+    for k in range(rows.shape[0]):
+        v = x[k]
+        pressure[rows[k]] = 0.0 if clip_negative and v < 0.0 else v
+    return pressure
+
+
+@njit(cache=True)
+def _correct(velocity, position, grad, velocity_factor, position_factor):  # noqa: ANN001, ANN202
+    """u -= velocity_factor grad p and r -= position_factor grad p in place (section 8,
+    step 5; the factors dt / rho0 and dt^2 / rho0): one pass, no temporaries."""
+    n, d = grad.shape
+    for i in range(n):
+        for k in range(d):
+            velocity[i, k] -= velocity_factor * grad[i, k]
+            position[i, k] -= position_factor * grad[i, k]
+
+
 def step_pairs(position: np.ndarray, nlist: NeighborList, scheme: Scheme
                ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
     """The pairs closer than the kernel's reach 2h and closer than the PND's r_e at
@@ -274,14 +314,10 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
             compressibility_diagonal=scheme.compressibility * scheme.rho0 / dt**2,
             surface_rows=scheme.preconditioner == "amg")
     with timer.phase("solve"):
-        dirichlet = surface[system.rows]
-        b = np.where(dirichlet, 0.0, rhs[system.rows])
-        x0 = np.where(dirichlet, 0.0, state.pressure[system.rows])
+        b, x0 = _solve_inputs(system.rows, surface, rhs, state.pressure)
         result = solver.solve(system.matrix, b, x0)
-        pressure = np.zeros(state.n)
-        pressure[system.rows] = result.x
-        if scheme.clip_negative_pressure:
-            np.maximum(pressure, 0.0, out=pressure)
+        pressure = _pressure_field(system.rows, result.x, state.n,
+                                   scheme.clip_negative_pressure)
     with timer.phase("correction"):
         if scheme.gradient == "mps":
             grad = operators.mps_gradient(position, pressure, kind, *pnd_pairs,
@@ -290,13 +326,12 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
             grad = operators.sph_gradient(position, pressure, kind, rho, *kernel_pairs,
                                           scheme.h, scheme.alpha, scheme.mass,
                                           operators.GRADIENT_SYMMETRIC)
-        velocity -= (dt / scheme.rho0) * grad
-        position -= (dt * dt / scheme.rho0) * grad
+        _correct(velocity, position, grad, dt / scheme.rho0, dt * dt / scheme.rho0)
     state.position, state.velocity, state.pressure = position, velocity, pressure
     state.pnd, state.density, state.divergence, state.source = n_star, rho, div, rhs
     state.surface = surface
     return StepInfo(dt, result.iterations, result.residual, result.converged,
-                    system.inner, int(surface.sum()), system.isolated,
+                    system.inner, int(np.count_nonzero(surface)), system.isolated,
                     collisions, rebuilt)
 
 
