@@ -1,6 +1,6 @@
 """Cold start: a second process compiles the kernels from the other end of the list.
 
-On the first run after installing (or changing) mpsflow, numba compiles about 30
+On the first run after installing (or changing) mpsflow, numba compiles some 30
 kernels one after the other, in the order the first time step calls them; that
 takes 40-47 s on a 2-core AMD EPYC (docs/performance.md). numba compiles in one
 thread, so a second core sits idle. :func:`compile_worker` starts a second
@@ -15,9 +15,9 @@ The list is :data:`SIGNATURES_FILE`: every kernel that a default ``mpsflow run
 dam-break`` compiles, in the order of its first compilation, with numba's text
 for the argument types. ``python -m mpsflow.warmup record`` rewrites it (in a
 fresh cache folder); a test checks that it names exactly the kernels a default
-run uses. Other cases use the same kernels with the same types, so the worker
-helps them as well; a kernel compiled with other types is compiled by the run,
-as before.
+run uses. Other cases call most of the same kernels with the same types, so the
+worker helps them too; a kernel the list does not hold is compiled by the run, as
+before.
 
 The worker starts only where it can help: on a cold cache, with at least two
 usable cores, and where ``MPSFLOW_COMPILE_WORKER`` is not ``0``.
@@ -133,7 +133,8 @@ def compile_worker(path: Path = SIGNATURES_FILE) -> Iterator[subprocess.Popen | 
     try:
         entries = load_signatures(path)
         wanted = worker_wanted(entries)
-    except (OSError, ValueError, TypeError, AttributeError, ImportError, NameError):
+    except (OSError, ValueError, TypeError, AttributeError, ImportError, NameError,
+            SyntaxError):
         wanted = False  # an unreadable or stale list only costs the speed-up
     worker = None
     if wanted:
