@@ -70,18 +70,30 @@ def _install_package_wide_cache_stamp() -> None:
     clean build. With the fingerprint in the stamp, any change to any mpsflow source
     recompiles every mpsflow kernel once. Other packages' kernels are not touched.
     If numba's internals change, caching falls back to numba's own behaviour.
+
+    A second copy of the package imported into the same process (as
+    ``benchmarks/ab_step.py`` imports a baseline tree) adds its own folder and
+    fingerprint to the same patch, so each copy's kernels carry their own.
     """
     mixin = getattr(caching, "_SourceFileBackedLocatorMixin", None)
-    original = getattr(mixin, "get_source_stamp", None)
-    if original is None or getattr(original, "_mpsflow", False):
+    installed = getattr(mixin, "get_source_stamp", None)
+    if installed is None:
         return
+    packages = getattr(installed, "_mpsflow_packages", None)
+    if packages is not None:  # patched by another copy of the package
+        packages[PACKAGE_DIR] = SOURCE_FINGERPRINT
+        return
+    packages = {PACKAGE_DIR: SOURCE_FINGERPRINT}
 
     def get_source_stamp(self):  # noqa: ANN001, ANN202
-        stamp = original(self)
-        in_package = Path(getattr(self, "_py_file", "")).resolve().is_relative_to(PACKAGE_DIR)
-        return (stamp, SOURCE_FINGERPRINT) if in_package else stamp
+        stamp = installed(self)
+        path = Path(getattr(self, "_py_file", "")).resolve()
+        for folder, fingerprint in packages.items():
+            if path.is_relative_to(folder):
+                return stamp, fingerprint
+        return stamp
 
-    get_source_stamp._mpsflow = True
+    get_source_stamp._mpsflow_packages = packages
     mixin.get_source_stamp = get_source_stamp
 
 
