@@ -276,10 +276,12 @@ def test_isolated_cluster_diagonal_doubled():
 @given(st.integers(2, 60), st.floats(0.0, 0.15), st.floats(0.0, 0.3), st.integers(0, 2**32 - 1))
 def test_floating_rows_match_connected_components(m, density, seed_fraction, seed):
     # The safeguard's breadth-first search marks exactly the rows of graph components
-    # that hold no grounded row (scipy's connected components as the reference).
+    # that hold no grounded row (scipy's connected components as the reference); the
+    # climbing certificate that lets the assembly skip the search is never wrong: when
+    # it says every row climbs to a grounded one, none floats (random heights, some tied).
     from scipy.sparse.csgraph import connected_components
 
-    from mpsflow.pressure.ppe import _floating_rows
+    from mpsflow.pressure.ppe import _floating_rows, _unclimbed_rows
 
     rng = np.random.default_rng(seed)
     upper = sp.triu(sp.random(m, m, density=density, random_state=rng, format="csr"), 1)
@@ -290,6 +292,32 @@ def test_floating_rows_match_connected_components(m, density, seed_fraction, see
     expected = ~np.isin(labels, labels[grounded])
     got = _floating_rows(graph.indptr, graph.indices, grounded)
     assert np.array_equal(got, expected)
+    rows = rng.permutation(2 * m)[:m]  # rows are particles in any order
+    position = np.zeros((2 * m, 2))
+    position[rows, 1] = rng.integers(0, 4, size=m)  # few heights: many ties
+    if _unclimbed_rows(graph.indptr, graph.indices, grounded, position, rows) == 0:
+        assert not expected.any()
+
+
+def test_breadth_first_search_runs_only_without_the_climbing_certificate(monkeypatch,
+                                                                       make_lattice):
+    # A tank of water under a free surface (top two rows): every unknown climbs to a
+    # grounded row, so the assembly skips the search. A floating cluster has no such
+    # climb: the search runs and finds it (test_isolated_cluster_diagonal_doubled).
+    from mpsflow.pressure import ppe
+
+    searches = []
+    search = ppe._floating_rows
+    monkeypatch.setattr(ppe, "_floating_rows", lambda *a: searches.append(1) or search(*a))
+    lat = make_lattice((30, 20))
+    for surface_rows in (False, True):
+        system = assemble(lat.position, lat.kind, lat.depth_from_top() < 2,
+                          surface_rows=surface_rows)
+        assert system.isolated == 0 and system.matrix.shape[0] > 400
+    assert searches == []
+    pos = np.array([[0, 0], [1, 0], [2, 0], [20, 0], [21, 0], [22, 0]], float) * L0
+    system = assemble(pos, [FLUID] * 6, [True] + [False] * 5)
+    assert searches == [1] and system.isolated == 3
 
 
 # ------------------------------------------------------------------ solvers

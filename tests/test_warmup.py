@@ -66,8 +66,8 @@ _COMPILE_BACKWARDS = """
 import json
 from mpsflow import warmup
 entries = [e for e in warmup.load_signatures()
-           if e.function in ("_slot_pointers", "_floating_rows", "_diagonal")]
-assert [e.function for e in entries] == ["_slot_pointers", "_floating_rows", "_diagonal"]
+           if e.function in ("_slot_pointers", "_solve_inputs", "_diagonal")]
+assert [e.function for e in entries] == ["_slot_pointers", "_solve_inputs", "_diagonal"]
 before = [warmup.is_cached(e) for e in entries]
 entries[1].dispatcher().compile(entries[1].arg_types())
 compiled = warmup.compile_backwards(entries)
@@ -79,7 +79,7 @@ print(json.dumps({"before": before, "compiled": [e.function for e in compiled],
 def test_worker_compiles_backwards_and_stops_at_the_first_cached_kernel(tmp_path: Path) -> None:
     report = json.loads(_python(_COMPILE_BACKWARDS, NUMBA_CACHE_DIR=str(tmp_path)))
     assert report["before"] == [False, False, False]  # an empty cache
-    assert report["compiled"] == ["_diagonal"]  # from the end, up to the cached _floating_rows
+    assert report["compiled"] == ["_diagonal"]  # from the end, up to the cached _solve_inputs
     assert report["after"] == [False, True, True]
 
 
