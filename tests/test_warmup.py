@@ -66,8 +66,8 @@ _COMPILE_BACKWARDS = """
 import json
 from mpsflow import warmup
 entries = [e for e in warmup.load_signatures()
-           if e.function in ("_slot_pointers", "_solve_inputs", "_diagonal")]
-assert [e.function for e in entries] == ["_slot_pointers", "_solve_inputs", "_diagonal"]
+           if e.function in ("_row_pointers", "_solve_inputs", "_diagonal")]
+assert [e.function for e in entries] == ["_row_pointers", "_solve_inputs", "_diagonal"]
 before = [warmup.is_cached(e) for e in entries]
 entries[1].dispatcher().compile(entries[1].arg_types())
 compiled = warmup.compile_backwards(entries)

@@ -62,20 +62,46 @@ _ROLE_DUMMY: int = -2  # not part of the Laplacian
 
 
 @njit(cache=True)
-def _slot_pointers(indptr, rows):
-    """Start of each row's coefficient slots in :func:`_pair_coefficients`: row r gets one
-    slot more than particle rows[r] has pairs (compiled: numpy's cumulative sum of the
-    unsigned pair counts into signed pointers took 0.16 ms at 20k particles)."""
-    slot_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
-    for r in range(rows.shape[0]):
-        i = rows[r]
-        slot_ptr[r + 1] = slot_ptr[r] + np.int64(indptr[i + 1] - indptr[i]) + 1
-    return slot_ptr
+def _unknowns(kind, surface, surface_rows, indptr):
+    """The assembly's unknowns, in one serial pass over the particles.
+
+    Returns ``rows`` (the particle of each unknown, in particle order: the non-dummy,
+    non-surface particles, and with ``surface_rows`` the surface particles too),
+    ``role`` (each particle's unknown index, or _ROLE_DIRICHLET for a non-dummy surface
+    particle, _ROLE_DUMMY for a dummy), the start of each row's coefficient slots in
+    :func:`_pair_coefficients` (row r gets one slot more than particle rows[r] has pairs)
+    and the number of surface (Dirichlet) rows. Compiled as one call: the numpy
+    statements it replaces (masks, ``flatnonzero``, fancy-indexed stores, a count) took
+    0.15-0.2 ms at 20k particles inside a step, most of it the interpreter's own work in
+    caches the step's kernels had emptied.
+    """
+    n = kind.shape[0]
+    rows = np.empty(n, dtype=np.int64)
+    role = np.empty(n, dtype=np.int32)
+    slot_ptr = np.empty(n + 1, dtype=np.int64)
+    slot_ptr[0] = 0
+    m = 0
+    dirichlet_rows = 0
+    for i in range(n):
+        if kind[i] == DUMMY:
+            role[i] = _ROLE_DUMMY
+            continue
+        if surface[i]:
+            role[i] = _ROLE_DIRICHLET
+            if not surface_rows:
+                continue
+            dirichlet_rows += 1
+        else:
+            role[i] = m
+        rows[m] = i
+        slot_ptr[m + 1] = slot_ptr[m] + np.int64(indptr[i + 1] - indptr[i]) + 1
+        m += 1
+    return rows[:m], role, slot_ptr[:m + 1], dirichlet_rows
 
 
 @njit(cache=True, parallel=PARALLEL, fastmath=FASTMATH)
 def _pair_coefficients(position, role, rows, indptr, indices, laplacian, h, c_sph, eta, re,
-                       c_mps, diag_extra, slot_ptr, slots, counts, diagonal, dirichlet_sum):
+                       c_mps, diag_extra, slot_ptr, slots, counts, diagonal, grounded):
     """First pass of the assembly, parallel over rows, each row's pairs in SIMD lanes.
 
     Row r (particle i = rows[r]) has the slots slot_ptr[r] .. slot_ptr[r+1]-1, one
@@ -84,7 +110,8 @@ def _pair_coefficients(position, role, rows, indptr, indices, laplacian, h, c_sp
     diagonal d = diag_extra + sum_j a_ij, the part of it that couples to Dirichlet
     values (surface neighbours; all of it for a surface row) and the number of
     entries the row keeps (its diagonal and one per unknown neighbour) are summed on
-    the way. ``role[j]`` is j's unknown index, or _ROLE_DIRICHLET / _ROLE_DUMMY.
+    the way; the row is ``grounded`` when it is a Dirichlet row or that part is
+    positive. ``role[j]`` is j's unknown index, or _ROLE_DIRICHLET / _ROLE_DUMMY.
     """
     nrow = rows.shape[0]
     for r in prange(nrow):
@@ -110,8 +137,20 @@ def _pair_coefficients(position, role, rows, indptr, indices, laplacian, h, c_sp
         if own_dirichlet and not diag > 0.0:
             diag = 1.0  # a lone surface particle with no compressibility term
         diagonal[r] = diag
-        dirichlet_sum[r] = boundary
+        # "|", not "or": a jump here kept the pair loop out of SIMD lanes (1.4 -> 2.5 ms)
+        grounded[r] = (boundary > 0.0) | own_dirichlet
         counts[r] = kept
+
+
+@njit(cache=True)
+def _row_pointers(counts):
+    """CSR row pointers of rows holding ``counts`` entries (a compiled cumulative sum:
+    numpy's, with the zeroed array it fills, took 0.07 ms in the step at 20k)."""
+    row_ptr = np.empty(counts.shape[0] + 1, dtype=np.int64)
+    row_ptr[0] = 0
+    for r in range(counts.shape[0]):
+        row_ptr[r + 1] = row_ptr[r] + counts[r]
+    return row_ptr
 
 
 @njit(cache=True, inline="always")
@@ -276,22 +315,15 @@ def assemble_ppe(
     indptr, indices = unsigned(indptr), unsigned(indices)  # the kernels' index types
     dim = position.shape[1]
     c_mps = 2.0 * dim / (lambda_lap * n0_lap)
-    dirichlet = np.ascontiguousarray(surface & (kind != DUMMY))
-    rows = np.flatnonzero(kind != DUMMY) if surface_rows else np.flatnonzero(
-        (kind != DUMMY) & ~surface)
-    role = np.full(kind.shape[0], _ROLE_DUMMY, dtype=np.int32)
-    role[rows] = np.arange(rows.shape[0], dtype=np.int32)
-    role[dirichlet] = _ROLE_DIRICHLET
-    slot_ptr = _slot_pointers(indptr, rows)
+    rows, role, slot_ptr, dirichlet_rows = _unknowns(kind, surface, surface_rows, indptr)
     slots = np.empty(slot_ptr[-1])
     counts = np.empty(rows.shape[0], dtype=np.int64)
     diagonal = np.empty(rows.shape[0])
-    dirichlet_sum = np.empty(rows.shape[0])
+    grounded = np.empty(rows.shape[0], dtype=np.bool_)
     _pair_coefficients(position, role, rows, indptr, indices, code, h, volume * alpha / h, eta,
                        re_lap, c_mps, compressibility_diagonal, slot_ptr, slots, counts,
-                       diagonal, dirichlet_sum)
-    row_ptr = np.zeros(rows.shape[0] + 1, dtype=np.int64)
-    np.cumsum(counts, out=row_ptr[1:])
+                       diagonal, grounded)
+    row_ptr = _row_pointers(counts)
     if get_num_threads() > 1:  # in parallel, into new arrays
         cols = np.empty(row_ptr[-1], dtype=np.int32)
         vals = np.empty(row_ptr[-1])
@@ -310,7 +342,6 @@ def assemble_ppe(
     matrix.has_sorted_indices = True
     isolated = 0
     if m:
-        grounded = (dirichlet_sum > 0.0) | dirichlet[rows]
         row_ptr_u, cols_u = unsigned(row_ptr), unsigned(cols)
         if _unclimbed_rows(row_ptr_u, cols_u, grounded, position, rows):
             floating = _floating_rows(row_ptr_u, cols_u, grounded)
@@ -318,4 +349,4 @@ def assemble_ppe(
             if isolated:
                 diag_index = np.flatnonzero(np.repeat(np.arange(m), counts) == cols)
                 matrix.data[diag_index[floating]] *= 2.0
-    return PPESystem(matrix, rows, isolated, int(m - np.count_nonzero(dirichlet[rows])))
+    return PPESystem(matrix, rows, isolated, m - dirichlet_rows)
