@@ -303,10 +303,32 @@ def _count_within(position, indptr, indices, r2max, inside):
     return counts
 
 
+@njit(cache=True)
+def _sub_pointers(counts):
+    """Row pointers of each radius's list, from the row counts of :func:`_count_within`:
+    sub_ptr[m] for radius m (each list's own pointers, from 0) and where each list starts
+    in the shared index buffer (``start[m]``; ``start[k]`` is the buffer's length).
+    Compiled: numpy's cumulative sums over the transposed counts, the offsets and the
+    subtractions took 0.3 ms in the step at 20k particles."""
+    n, k = counts.shape
+    sub_ptr = np.empty((k, n + 1), dtype=np.int64)
+    start = np.empty(k + 1, dtype=np.int64)
+    start[0] = 0
+    for m in range(k):
+        total = 0
+        sub_ptr[m, 0] = 0
+        for i in range(n):
+            total += counts[i, m]
+            sub_ptr[m, i + 1] = total
+        start[m + 1] = start[m] + total
+    return sub_ptr, start
+
+
 @njit(cache=True, parallel=PARALLEL)
-def _fill_within(indptr, indices, inside, sub_ptr, sub_indices):
+def _fill_within(indptr, indices, inside, sub_ptr, start, sub_indices):
     """Write row i's pairs within radius m (bit m of ``inside``, from :func:`_count_within`)
-    to sub_indices[sub_ptr[m, i]:sub_ptr[m, i+1]]: no distance is computed again.
+    to sub_indices[start[m] + sub_ptr[m, i] : start[m] + sub_ptr[m, i+1]]: no distance is
+    computed again.
 
     Each candidate is written at the row's cursor and the cursor advances only when the
     pair is inside (a compare instead of a jump: the particles' disorder makes the
@@ -319,11 +341,11 @@ def _fill_within(indptr, indices, inside, sub_ptr, sub_indices):
     for i in prange(n):
         # unsigned cursors: numba checks every signed index for a negative, wrap-around
         # value (measured at 20k particles, one thread: 0.92 -> 0.66 ms from rest)
-        q0, e0 = np.uint64(sub_ptr[0, i]), np.uint64(sub_ptr[0, i + 1])
-        q1, e1 = ((np.uint64(sub_ptr[1, i]), np.uint64(sub_ptr[1, i + 1])) if k > 1
-                  else (zero, zero))
-        q2, e2 = ((np.uint64(sub_ptr[2, i]), np.uint64(sub_ptr[2, i + 1])) if k > 2
-                  else (zero, zero))
+        q0, e0 = np.uint64(start[0] + sub_ptr[0, i]), np.uint64(start[0] + sub_ptr[0, i + 1])
+        q1, e1 = ((np.uint64(start[1] + sub_ptr[1, i]), np.uint64(start[1] + sub_ptr[1, i + 1]))
+                  if k > 1 else (zero, zero))
+        q2, e2 = ((np.uint64(start[2] + sub_ptr[2, i]), np.uint64(start[2] + sub_ptr[2, i + 1]))
+                  if k > 2 else (zero, zero))
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
             bits = inside[p]
@@ -343,17 +365,13 @@ def filter_pairs_multi(position: np.ndarray, indptr: np.ndarray, indices: np.nda
     """
     if not 1 <= len(radii) <= 3:
         raise ValueError(f"filter_pairs_multi: 1 to 3 radii, got {len(radii)}")
-    n = position.shape[0]
     r2max = np.asarray(radii, dtype=np.float64) ** 2
     inside = np.empty(indices.shape[0], dtype=np.uint8)  # 1 byte per pair, for one step
     counts = _count_within(position, indptr, indices, r2max, inside)
-    sub_ptr = np.zeros((r2max.shape[0], n + 1), dtype=np.int64)
-    np.cumsum(counts.T, axis=1, out=sub_ptr[:, 1:])
-    base = np.concatenate(([0], np.cumsum(sub_ptr[:, -1])))
-    sub_ptr += base[:-1, None]
-    sub_indices = np.empty(base[-1], dtype=indices.dtype)
-    _fill_within(indptr, indices, inside, sub_ptr, sub_indices)
-    return [(unsigned(sub_ptr[m] - base[m]), unsigned(sub_indices[base[m]:base[m + 1]]))
+    sub_ptr, start = _sub_pointers(counts)
+    sub_indices = np.empty(start[-1], dtype=indices.dtype)
+    _fill_within(indptr, indices, inside, sub_ptr, start, sub_indices)
+    return [(unsigned(sub_ptr[m]), unsigned(sub_indices[start[m]:start[m + 1]]))
             for m in range(r2max.shape[0])]
 
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numba
 import numpy as np
@@ -97,6 +98,13 @@ class Hierarchy:
     a_inv_diag: np.ndarray
     a_lower_end: np.ndarray
     coarse_inverse: np.ndarray
+
+    @cached_property
+    def workspace(self) -> _Workspace:
+        """The stacked vectors the V-cycles of this hierarchy work in, made once (their
+        contents do not carry from one cycle to the next: every cycle writes before it
+        reads), so one hierarchy serves one solve at a time."""
+        return _Workspace(self)
 
     @property
     def levels(self) -> int:
@@ -356,7 +364,8 @@ def _coarse_cycle(a_ptr, a_idx, a_val, a_row, a_inv_diag, a_lower_end, p_ptr, p_
 
 
 class _Workspace:
-    """Vectors of every level (stacked) reused by the V-cycles of one solve."""
+    """Vectors of every level (stacked) for the V-cycles of a hierarchy
+    (:attr:`Hierarchy.workspace`)."""
 
     def __init__(self, hierarchy: Hierarchy) -> None:
         total = int(hierarchy.sizes.sum())
@@ -457,38 +466,44 @@ def _xpay(x, beta, y):  # noqa: ANN001, ANN202
 
 
 def amg_cg(matrix: sp.csr_matrix, rhs: np.ndarray, x0: np.ndarray | None,
-           hierarchy: Hierarchy, rtol: float, max_iterations: int) -> tuple[np.ndarray, int, bool]:
+           hierarchy: Hierarchy, rtol: float, max_iterations: int
+           ) -> tuple[np.ndarray, int, bool, float]:
     """Solve ``matrix @ x = rhs`` by CG preconditioned with a V-cycle of ``hierarchy``.
 
     The hierarchy may come from an earlier matrix of the same size: its V-cycle,
     smoothing the current matrix on the finest level, is still SPD, and any SPD
     preconditioner keeps CG exact. Stops when the recursively updated residual
-    falls to rtol ||rhs||, as scipy's cg does. Returns (x, iterations, converged).
+    falls to rtol ||rhs||, as scipy's cg does. Returns (x, iterations, converged,
+    ||rhs - matrix @ x||), the last recomputed from x (the true residual, not the
+    recursive one).
     """
     n = rhs.shape[0]
     x = np.zeros(n) if x0 is None else np.array(x0, dtype=np.float64)
     rhs = np.ascontiguousarray(rhs, dtype=np.float64)
     fine = _fine(matrix)
     ptr, idx, val = fine[:3]
-    work = _Workspace(hierarchy)
+    work = hierarchy.workspace
     r, z, q = np.empty(n), np.empty(n), np.empty(n)
     _spmv(ptr, idx, val, 0, x, rhs, r, _RESIDUAL)
     target = rtol * np.sqrt(_dot(rhs, rhs))
-    if np.sqrt(_dot(r, r)) <= target:
-        return x, 0, True
-    _v_cycle(hierarchy, fine, r, z, work)
-    d = z.copy()
-    rz = _dot(r, z)
-    for it in range(1, max_iterations + 1):
-        _spmv(ptr, idx, val, 0, d, d, q, _SET)
-        alpha = rz / _dot(d, q)
-        if np.sqrt(_cg_update(alpha, d, q, x, r)) <= target:
-            return x, it, True
+    iterations, converged = 0, np.sqrt(_dot(r, r)) <= target
+    if not converged:
         _v_cycle(hierarchy, fine, r, z, work)
-        rz_new = _dot(r, z)
-        _xpay(z, rz_new / rz, d)
-        rz = rz_new
-    return x, max_iterations, False
+        d = z.copy()
+        rz = _dot(r, z)
+        while iterations < max_iterations:
+            iterations += 1
+            _spmv(ptr, idx, val, 0, d, d, q, _SET)
+            alpha = rz / _dot(d, q)
+            if np.sqrt(_cg_update(alpha, d, q, x, r)) <= target:
+                converged = True
+                break
+            _v_cycle(hierarchy, fine, r, z, work)
+            rz_new = _dot(r, z)
+            _xpay(z, rz_new / rz, d)
+            rz = rz_new
+        _spmv(ptr, idx, val, 0, x, rhs, r, _RESIDUAL)  # the true residual
+    return x, iterations, bool(converged), float(np.sqrt(_dot(r, r)))
 
 
 def residual_norm(matrix: sp.spmatrix, rhs: np.ndarray, x: np.ndarray) -> float:
@@ -507,7 +522,7 @@ def v_cycle_function(hierarchy: Hierarchy, matrix: sp.csr_matrix
     function of the right-hand side (the preconditioner of BiCGSTAB). The matrix's
     kernel arrays (:func:`_fine`: its single-precision copy, its diagonals) and the
     workspace are made once, not at every application."""
-    fine, work = _fine(matrix), _Workspace(hierarchy)
+    fine, work = _fine(matrix), hierarchy.workspace
 
     def apply(rhs: np.ndarray) -> np.ndarray:
         out = np.empty(int(hierarchy.sizes[0]))

@@ -111,7 +111,8 @@ def solve_ppe(
     m = (_preconditioner(matrix, preconditioner) if isinstance(preconditioner, str)
          else preconditioner)
     if isinstance(m, Hierarchy) and method == "cg":
-        x, iterations, converged = amg_cg(matrix, rhs, x0, m, rtol, max_iterations)
+        x, iterations, converged, residual = amg_cg(matrix, rhs, x0, m, rtol, max_iterations)
+        residual /= norm_b
     else:
         iterations = 0
 
@@ -125,7 +126,7 @@ def solve_ppe(
         x, info = krylov(matrix, rhs, x0=x0, rtol=rtol, atol=0.0, maxiter=max_iterations,
                          M=m, callback=count)
         converged = info == 0
-    residual = residual_norm(matrix, rhs, x) / norm_b
+        residual = residual_norm(matrix, rhs, x) / norm_b
     return SolveResult(x, iterations, residual, bool(converged and np.isfinite(residual)))
 
 
