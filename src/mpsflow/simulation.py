@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import platform
 import time as _time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -311,7 +311,9 @@ class Simulation:
     def run_state(self) -> dict[str, Any]:
         """Run statistics, phase times, initial counts and health state (plain data)."""
         return {
-            "stats": asdict(self._stats),
+            # its fields are numbers: a shallow copy (dataclasses.asdict, which deep-copies,
+            # took 0.05 ms of every step, in the last good state's capture)
+            "stats": dict(vars(self._stats)),
             "phase_seconds": dict(self.timer.seconds),
             "initial_counts": dict(self.initial_counts),
             "health": self.health.state(),
