@@ -397,7 +397,7 @@ def _level(h: Hierarchy, fine: tuple[np.ndarray, ...], lev: int) -> tuple:
 
 
 def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
-             out: np.ndarray, work: _Workspace) -> None:
+             out: np.ndarray, work: _Workspace, top: int | None = None) -> None:
     """out = one V-cycle applied to rhs (zero initial guess on every level).
 
     The finest level smooths with ``fine`` (the arrays of the matrix being solved,
@@ -412,21 +412,20 @@ def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
     compiled call (:func:`_coarse_cycle`). Both apply the same row blocks in the same
     order, so where the line falls does not change the result. Compiling the whole
     cycle would make numba recompile every parallel kernel at its call site (measured:
-    13 s more on a cold start).
+    13 s more on a cold start). ``top``, the number of levels run in parallel kernels, is
+    :func:`_parallel_levels` unless the caller computed it once for many cycles.
     """
     xs, bs, rs, scratch = work.xs, work.bs, work.rs, work.scratch
     sizes, offset = h.sizes, h.row_offset
     if h.levels == 1:
         np.dot(h.coarse_inverse, rhs, out=out)
         return
-    top = 1  # levels 0 .. top-1 in parallel kernels (on one thread the serial loops win)
-    while (top < h.levels - 1 and sizes[top] >= PARALLEL_LEVEL_ROWS
-           and get_num_threads() > 1):
-        top += 1
+    top = _parallel_levels(h) if top is None else top
     for lev in range(top):
         o, n, oc, nc = offset[lev], sizes[lev], offset[lev + 1], sizes[lev + 1]
         ptr, idx, val, row0, inv_diag, lower_end = _level(h, fine, lev)
-        b, x, r = (rhs if lev == 0 else bs[o:o + n]), xs[o:o + n], rs[o:o + n]
+        # the finest level's iterate is ``out`` itself (no copy at the end)
+        (b, x), r = ((rhs, out) if lev == 0 else (bs[o:o + n], xs[o:o + n])), rs[o:o + n]
         _forward_sweep_from_zero(ptr, idx, val, row0, inv_diag, lower_end, b, x)
         _spmv(ptr, idx, val, row0, x, b, r, _RESIDUAL)
         _spmv(h.r_ptr, h.r_idx, h.r_val, int(h.r_row[lev]), r, r, bs[oc:oc + nc], _SET)
@@ -436,10 +435,20 @@ def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
     for lev in range(top - 1, -1, -1):
         o, n, oc, nc = offset[lev], sizes[lev], offset[lev + 1], sizes[lev + 1]
         ptr, idx, val, row0, inv_diag, _ = _level(h, fine, lev)
-        b, x = (rhs if lev == 0 else bs[o:o + n]), xs[o:o + n]
+        b, x = (rhs, out) if lev == 0 else (bs[o:o + n], xs[o:o + n])
         _spmv(h.p_ptr, h.p_idx, h.p_val, int(h.p_row[lev]), xs[oc:oc + nc], x, x, _ADD)
         _backward_sweep(ptr, idx, val, row0, inv_diag, b, x, scratch[:n])
-    out[:] = xs[:sizes[0]]
+
+
+def _parallel_levels(h: Hierarchy) -> int:
+    """How many levels, from the finest, :func:`_v_cycle` runs as thread-parallel kernels:
+    the finest always, with two threads or more also the next ones of at least
+    :data:`PARALLEL_LEVEL_ROWS` rows (on one thread the serial loops win)."""
+    top = 1
+    if get_num_threads() > 1:
+        while top < h.levels - 1 and h.sizes[top] >= PARALLEL_LEVEL_ROWS:
+            top += 1
+    return top
 
 
 @numba.njit(parallel=PARALLEL, cache=True, fastmath=FASTMATH)
@@ -482,13 +491,13 @@ def amg_cg(matrix: sp.csr_matrix, rhs: np.ndarray, x0: np.ndarray | None,
     rhs = np.ascontiguousarray(rhs, dtype=np.float64)
     fine = _fine(matrix)
     ptr, idx, val = fine[:3]
-    work = hierarchy.workspace
+    work, top = hierarchy.workspace, _parallel_levels(hierarchy)
     r, z, q = np.empty(n), np.empty(n), np.empty(n)
     _spmv(ptr, idx, val, 0, x, rhs, r, _RESIDUAL)
     target = rtol * np.sqrt(_dot(rhs, rhs))
     iterations, converged = 0, np.sqrt(_dot(r, r)) <= target
     if not converged:
-        _v_cycle(hierarchy, fine, r, z, work)
+        _v_cycle(hierarchy, fine, r, z, work, top)
         d = z.copy()
         rz = _dot(r, z)
         while iterations < max_iterations:
@@ -498,7 +507,7 @@ def amg_cg(matrix: sp.csr_matrix, rhs: np.ndarray, x0: np.ndarray | None,
             if np.sqrt(_cg_update(alpha, d, q, x, r)) <= target:
                 converged = True
                 break
-            _v_cycle(hierarchy, fine, r, z, work)
+            _v_cycle(hierarchy, fine, r, z, work, top)
             rz_new = _dot(r, z)
             _xpay(z, rz_new / rz, d)
             rz = rz_new
