@@ -315,7 +315,7 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
             surface_rows=scheme.preconditioner == "amg")
     with timer.phase("solve"):
         b, x0 = _solve_inputs(system.rows, surface, rhs, state.pressure)
-        result = solver.solve(system.matrix, b, x0)
+        result = solver.solve(system.csr, b, x0)
         pressure = _pressure_field(system.rows, result.x, state.n,
                                    scheme.clip_negative_pressure)
     with timer.phase("correction"):

@@ -1,10 +1,11 @@
 """The pressure Poisson equation: source terms, matrix assembly and linear solvers."""
 
-from .ppe import PPESystem, assemble_ppe
+from .ppe import CSRArrays, PPESystem, assemble_ppe
 from .solvers import PRECONDITIONERS, SOLVERS, PPESolver, SolveResult, solve_ppe
 from .sources import SOURCE_TERMS, SourceContext, SourceTerm, source_names
 
 __all__ = [
+    "CSRArrays",
     "PPESolver",
     "PPESystem",
     "PRECONDITIONERS",

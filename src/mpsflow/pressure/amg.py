@@ -479,7 +479,9 @@ def amg_cg(matrix: sp.csr_matrix, rhs: np.ndarray, x0: np.ndarray | None,
            ) -> tuple[np.ndarray, int, bool, float]:
     """Solve ``matrix @ x = rhs`` by CG preconditioned with a V-cycle of ``hierarchy``.
 
-    The hierarchy may come from an earlier matrix of the same size: its V-cycle,
+    ``matrix`` is a scipy CSR matrix or anything with its ``indptr``, ``indices``,
+    ``data`` and ``has_sorted_indices`` (the assembly's
+    :class:`~mpsflow.pressure.ppe.CSRArrays`). The hierarchy may come from an earlier matrix of the same size: its V-cycle,
     smoothing the current matrix on the finest level, is still SPD, and any SPD
     preconditioner keeps CG exact. Stops when the recursively updated residual
     falls to rtol ||rhs||, as scipy's cg does. Returns (x, iterations, converged,

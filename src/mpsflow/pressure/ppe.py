@@ -29,6 +29,7 @@ ms; on one thread the in-place pass is as fast at 100k and faster at 1M).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -273,14 +274,51 @@ def _floating_rows(row_ptr, cols, grounded):
     return floating
 
 
+@dataclass(frozen=True)
+class CSRArrays:
+    """A square sparse matrix as the three CSR arrays the compiled solver reads, with
+    column indices sorted and unique in every row.
+
+    It offers the part of scipy's CSR interface the AMG-CG solver uses (``indptr``,
+    ``indices``, ``data``, ``shape``, ``has_sorted_indices``, :meth:`tocsr`). The step
+    hands the solver these arrays instead of a scipy matrix: scipy's constructor, though
+    it copies nothing, cost 0.21 ms of every step at 20k particles (interpreter work, in
+    caches the step's kernels had emptied), and the solver needs a scipy matrix only to
+    build an AMG hierarchy or for the other preconditioners.
+    """
+
+    indptr: np.ndarray
+    indices: np.ndarray
+    data: np.ndarray
+
+    has_sorted_indices = True
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, columns)."""
+        m = self.indptr.shape[0] - 1
+        return m, m
+
+    def tocsr(self) -> sp.csr_matrix:
+        """The scipy matrix of these arrays (sharing the values)."""
+        matrix = sp.csr_matrix((self.data, self.indices, self.indptr), shape=self.shape)
+        matrix.has_sorted_indices = True
+        return matrix
+
+
 @dataclass
 class PPESystem:
     """An assembled PPE: matrix over the unknowns and the particle index of each unknown."""
 
-    matrix: sp.csr_matrix
+    csr: CSRArrays  # the matrix's arrays (what the step's solve reads)
     rows: np.ndarray  # particle index of each unknown
     isolated: int  # unknowns in clusters with no Dirichlet neighbour (diagonal doubled)
     inner: int  # rows that are not free-surface Dirichlet rows
+
+    @cached_property
+    def matrix(self) -> sp.csr_matrix:
+        """The matrix as a scipy CSR matrix (made on first use; it shares the arrays)."""
+        return self.csr.tocsr()
 
 
 def assemble_ppe(
@@ -338,8 +376,6 @@ def assemble_ppe(
         cols.resize(row_ptr[-1], refcheck=False)
         vals.resize(row_ptr[-1], refcheck=False)
     m = rows.shape[0]
-    matrix = sp.csr_matrix((vals, cols, row_ptr), shape=(m, m))
-    matrix.has_sorted_indices = True
     isolated = 0
     if m:
         row_ptr_u, cols_u = unsigned(row_ptr), unsigned(cols)
@@ -348,5 +384,5 @@ def assemble_ppe(
             isolated = int(floating.sum())
             if isolated:
                 diag_index = np.flatnonzero(np.repeat(np.arange(m), counts) == cols)
-                matrix.data[diag_index[floating]] *= 2.0
-    return PPESystem(matrix, rows, isolated, m - dirichlet_rows)
+                vals[diag_index[floating]] *= 2.0
+    return PPESystem(CSRArrays(row_ptr, cols, vals), rows, isolated, m - dirichlet_rows)

@@ -34,6 +34,10 @@ import scipy.sparse.linalg as spla
 from threadpoolctl import threadpool_limits
 
 from .amg import Hierarchy, amg_cg, build_hierarchy, residual_norm, v_cycle_function
+from .ppe import CSRArrays
+
+#: A PPE matrix: scipy's CSR matrix, or the assembly's plain arrays (:class:`CSRArrays`).
+Matrix = sp.csr_matrix | CSRArrays
 
 SOLVERS: tuple[str, ...] = ("cg", "bicgstab", "direct")
 _blas_limited = False
@@ -81,8 +85,13 @@ def _preconditioner(matrix: sp.csr_matrix, name: str) -> spla.LinearOperator | H
     raise ValueError(f"unknown preconditioner {name!r}; allowed: {', '.join(PRECONDITIONERS)}")
 
 
+def _scipy(matrix: Matrix) -> sp.csr_matrix:
+    """``matrix`` as a scipy matrix (the assembly's arrays wrapped, without a copy)."""
+    return matrix.tocsr() if isinstance(matrix, CSRArrays) else matrix
+
+
 def solve_ppe(
-    matrix: sp.csr_matrix,
+    matrix: Matrix,
     rhs: np.ndarray,
     x0: np.ndarray | None = None,
     *,
@@ -95,7 +104,8 @@ def solve_ppe(
 
     ``preconditioner`` is a name of PRECONDITIONERS, a ready operator
     approximating the inverse of ``matrix`` or an AMG :class:`Hierarchy` (of this
-    matrix or an earlier one of the same size).
+    matrix or an earlier one of the same size). CG with a hierarchy reads the plain CSR
+    arrays; every other combination works on a scipy matrix.
     """
     if method not in SOLVERS:
         raise ValueError(f"unknown solver {method!r}; allowed: {', '.join(SOLVERS)}")
@@ -104,6 +114,8 @@ def solve_ppe(
     norm_b = float(np.linalg.norm(rhs))
     if n == 0 or norm_b == 0.0:
         return SolveResult(np.zeros(n), 0, 0.0, True)
+    if not (method == "cg" and isinstance(preconditioner, Hierarchy)):
+        matrix = _scipy(matrix)
     if method == "direct":
         x = spla.spsolve(matrix.tocsc(), rhs)
         residual = float(np.linalg.norm(rhs - matrix @ x)) / norm_b
@@ -151,7 +163,7 @@ class PPESolver:
         self.rebuild_extra = rebuild_extra
         #: Hierarchies built so far (a diagnostic).
         self.builds = 0
-        self._matrix: sp.csr_matrix | None = None  # what the hierarchy was built from
+        self._matrix: Matrix | None = None  # what the hierarchy was built from
         self._hierarchy: Hierarchy | None = None
         self._age = 0
         self._baseline = 0  # iterations of the first solve with the current hierarchy
@@ -161,23 +173,23 @@ class PPESolver:
         """Forget the hierarchy (the unknowns were renumbered); the next solve builds one."""
         self._matrix, self._hierarchy = None, None
 
-    def _needs_build(self, matrix: sp.csr_matrix) -> bool:
+    def _needs_build(self, matrix: Matrix) -> bool:
         return (self._hierarchy is None or self._matrix is None
                 or self._matrix.shape != matrix.shape or self._age >= self.reuse_steps)
 
-    def _build(self, matrix: sp.csr_matrix) -> None:
+    def _build(self, matrix: Matrix) -> None:
         # BLAS single-threaded before the first build too: the coarsest level's
         # pseudo-inverse (LAPACK) rounds differently with more threads, and the first
         # build of a process must match every later one (reproducible runs)
         limit_blas_threads()
         self._matrix, self._hierarchy = matrix, None  # the old one goes before the new one comes
-        self._hierarchy = build_hierarchy(matrix)
+        self._hierarchy = build_hierarchy(_scipy(matrix))
         self._age = 0
         self._baseline = 0
         self._extra = 0
         self.builds += 1
 
-    def solve(self, matrix: sp.csr_matrix, rhs: np.ndarray, x0: np.ndarray | None = None
+    def solve(self, matrix: Matrix, rhs: np.ndarray, x0: np.ndarray | None = None
               ) -> SolveResult:
         """Solve ``matrix @ x = rhs`` to the solver's ``rtol``, warm-started from ``x0``."""
         options = {"method": self.method, "rtol": self.rtol,
