@@ -481,12 +481,12 @@ def amg_cg(matrix: sp.csr_matrix, rhs: np.ndarray, x0: np.ndarray | None,
 
     ``matrix`` is a scipy CSR matrix or anything with its ``indptr``, ``indices``,
     ``data`` and ``has_sorted_indices`` (the assembly's
-    :class:`~mpsflow.pressure.ppe.CSRArrays`). The hierarchy may come from an earlier matrix of the same size: its V-cycle,
-    smoothing the current matrix on the finest level, is still SPD, and any SPD
-    preconditioner keeps CG exact. Stops when the recursively updated residual
-    falls to rtol ||rhs||, as scipy's cg does. Returns (x, iterations, converged,
-    ||rhs - matrix @ x||), the last recomputed from x (the true residual, not the
-    recursive one).
+    :class:`~mpsflow.pressure.ppe.CSRArrays`). The hierarchy may come from an earlier
+    matrix of the same size: its V-cycle, smoothing the current matrix on the finest
+    level, is still SPD, and any SPD preconditioner keeps CG exact. Stops when the
+    recursively updated residual falls to rtol ||rhs||, as scipy's cg does. Returns (x,
+    iterations, converged, ||rhs - matrix @ x||), the last recomputed from x (the true
+    residual, not the recursive one).
     """
     n = rhs.shape[0]
     x = np.zeros(n) if x0 is None else np.array(x0, dtype=np.float64)
