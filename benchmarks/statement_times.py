@@ -65,6 +65,11 @@ class _Marker(ast.NodeTransformer):
             out += [ast.copy_location(call, stmt), stmt]
         return out
 
+    def visit_Module(self, node: ast.Module) -> ast.Module:  # noqa: N802 (ast's naming)
+        for stmt in node.body:  # the definition itself is not timed, only its body
+            self.visit(stmt)
+        return node
+
     def generic_visit(self, node: ast.AST) -> ast.AST:
         for field in ("body", "orelse", "finalbody"):
             block = getattr(node, field, None)
