@@ -186,7 +186,7 @@ def _predict(position, velocity, kind, viscous, gravity, viscosity, dt):
     return u_star, r_star
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=PARALLEL)
 def _solve_inputs(rows, surface, rhs, pressure):  # noqa: ANN001, ANN202
     """The PPE's right-hand side and warm start on its unknowns ``rows`` (section 8,
     step 4): the source term and the last pressure, 0 on surface rows (p = 0 there).
@@ -196,31 +196,31 @@ def _solve_inputs(rows, surface, rhs, pressure):  # noqa: ANN001, ANN202
     m = rows.shape[0]
     b = np.empty(m)
     x0 = np.empty(m)
-    for k in range(m):
+    for k in prange(m):
         i = rows[k]
         b[k] = 0.0 if surface[i] else rhs[i]
         x0[k] = 0.0 if surface[i] else pressure[i]
     return b, x0
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=PARALLEL)
 def _pressure_field(rows, x, n, clip_negative):  # noqa: ANN001, ANN202
     """Pressure of all ``n`` particles from the PPE solution ``x`` on ``rows``: 0 elsewhere
     and, with ``clip_negative``, 0 where negative (a NaN stays NaN, as with
     ``np.maximum``, so the health check sees it)."""
     pressure = np.zeros(n)
-    for k in range(rows.shape[0]):
+    for k in prange(rows.shape[0]):  # rows are distinct: no two writes meet
         v = x[k]
         pressure[rows[k]] = 0.0 if clip_negative and v < 0.0 else v
     return pressure
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=PARALLEL)
 def _correct(velocity, position, grad, velocity_factor, position_factor):  # noqa: ANN001, ANN202
     """u -= velocity_factor grad p and r -= position_factor grad p in place (section 8,
     step 5; the factors dt / rho0 and dt^2 / rho0): one pass, no temporaries."""
     n, d = grad.shape
-    for i in range(n):
+    for i in prange(n):
         for k in range(d):
             velocity[i, k] -= velocity_factor * grad[i, k]
             position[i, k] -= position_factor * grad[i, k]
