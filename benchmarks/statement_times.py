@@ -104,15 +104,18 @@ def instrument(target: str) -> tuple[_Clock, list[str], int]:
     scope = dict(vars(module))
     scope["__clock__"] = clock
     exec(compile(tree, inspect.getsourcefile(original) or "<source>", "exec"), scope)
-    marked: Callable[..., Any] = scope[name]
+    marked = scope[name]
+    wrapper = type(marked) if isinstance(marked, (classmethod, staticmethod)) else None
+    body: Callable[..., Any] = marked.__func__ if wrapper else marked
 
     def timed(*args: Any, **kwargs: Any) -> Any:
         try:
-            return marked(*args, **kwargs)
+            return body(*args, **kwargs)
         finally:
             clock.mark(None)
 
-    setattr(owner, name, timed)
+    # a class or static method goes back into its class as one
+    setattr(owner, name, wrapper(timed) if wrapper else timed)
     for other in list(sys.modules.values()):  # modules that imported it by name
         if (other is not None and other is not owner
                 and getattr(other, "__name__", "").startswith("mpsflow")
