@@ -410,6 +410,38 @@ def test_compiled_v_cycle_is_spd_and_contracts(grid):
     assert np.sqrt(err @ (a @ err)) < 0.15 * np.sqrt(x @ (a @ x))  # energy norm
 
 
+def test_v_cycle_reads_no_workspace_entry_it_has_not_written(monkeypatch):
+    # The V-cycles' workspace is left uninitialised (amg._Workspace): every entry must be
+    # written before it is read. Filled with NaN instead, the solve must give the result
+    # of a zeroed workspace, bit for bit (one level of each kind: parallel and serial).
+    import pyamg
+
+    from mpsflow.pressure import amg
+
+    a = pyamg.gallery.poisson((120, 120), format="csr")
+    h = build_hierarchy(a, max_coarse=50)
+    assert h.levels >= 4
+    b = np.random.default_rng(3).standard_normal(a.shape[0])
+    results = []
+    make = amg._Workspace.__init__
+    for fill in (0.0, np.nan):
+        def init(self, hierarchy, fill=fill):
+            make(self, hierarchy)
+            for v in (self.xs, self.bs, self.rs, self.scratch):
+                v.fill(fill)
+
+        monkeypatch.setattr(amg._Workspace, "__init__", init)
+        for threads in (1, 2):
+            monkeypatch.setattr(amg, "get_num_threads", lambda threads=threads: threads)
+            monkeypatch.setattr(amg, "PARALLEL_LEVEL_ROWS", int(h.sizes[2]))
+            results.append(solve_ppe(a, b, preconditioner=h, rtol=1e-10))
+    for got in results[2:]:
+        assert got.converged and np.isfinite(got.x).all()
+    for zeroed, nan in zip(results[:2], results[2:], strict=True):
+        assert nan.iterations == zeroed.iterations
+        np.testing.assert_array_equal(nan.x, zeroed.x)
+
+
 def test_v_cycle_is_the_same_with_coarse_levels_parallel_or_serial(monkeypatch):
     # With two threads or more, coarse levels of PARALLEL_LEVEL_ROWS rows or more run as
     # parallel kernels, the others in the serial coarse cycle; both apply the same row
