@@ -34,11 +34,11 @@ from mpsflow.pressure import (
 )
 from mpsflow.pressure.amg import (
     BLOCK,
-    INTERPOLATION,
     PRECONDITIONER_DTYPE,
     apply_v_cycle,
     build_hierarchy,
 )
+from mpsflow.pressure.coarsening import INTERPOLATION
 from mpsflow.pressure.sources import register_source
 
 H = 1.3 * L0

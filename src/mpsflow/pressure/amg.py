@@ -1,10 +1,11 @@
 """Compiled, thread-parallel conjugate gradients preconditioned by an AMG V-cycle.
 
-pyamg builds the Ruge-Stueben hierarchy (the levels' matrices A_l, interpolation
-P_l and restriction R_l = P_l^T, a dense pseudo-inverse of the coarsest matrix);
-this module runs the preconditioned CG loop and its V-cycles with every matrix
-pass and vector update in compiled, thread-parallel kernels (the loops over
-levels and iterations stay in Python: a few dozen kernel calls per V-cycle).
+:mod:`~mpsflow.pressure.coarsening` builds pyamg's Ruge-Stueben hierarchy (the levels'
+matrices A_l, interpolation P_l and restriction R_l = P_l^T; here, a dense
+pseudo-inverse of the coarsest matrix); this module flattens it and runs the
+preconditioned CG loop and its V-cycles with every matrix pass and vector update in
+compiled, thread-parallel kernels (the loops over levels and iterations stay in
+Python: a few dozen kernel calls per V-cycle).
 The V-cycle reads every level's matrix values in single precision
 (:data:`PRECONDITIONER_DTYPE`); CG itself works in double precision.
 
@@ -36,12 +37,13 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-import pyamg
 import scipy.sparse as sp
 from numba import get_num_threads, prange
 
 from ..compiled import FASTMATH, PARALLEL
 from ..neighbors import unsigned
+from .coarsening import CSR, ruge_stuben_levels
+from .ppe import CSRArrays
 
 #: Rows per smoother block and entries per partial sum (fixed, so results do not
 #: depend on the thread count).
@@ -104,45 +106,55 @@ class Hierarchy:
         return int(self.sizes.shape[0])
 
 
-def _stack(matrices: list[sp.csr_matrix]) -> tuple[np.ndarray, ...]:
-    """Stack CSR matrices: (indptr, indices, float32 data, first indptr slot of each).
+@numba.njit(cache=True)
+def _stack_rows(ptr, idx, val, out_ptr, out_idx, out_val, slot, base):  # noqa: ANN001, ANN202
+    """Copy a CSR matrix into the stacked arrays from pointer slot ``slot`` and entry
+    ``base`` on: pointers offset by ``base``, each row's columns sorted (insertion sort:
+    rows are short), values rounded to :data:`PRECONDITIONER_DTYPE`."""
+    n = ptr.shape[0] - 1
+    for i in range(n + 1):
+        out_ptr[slot + i] = base + ptr[i]
+    for i in range(n):
+        lo = base + ptr[i]
+        for k in range(ptr[i], ptr[i + 1]):
+            j = idx[k]
+            v = PRECONDITIONER_DTYPE(val[k])
+            pos = base + k
+            while pos > lo and out_idx[pos - 1] > j:
+                out_idx[pos] = out_idx[pos - 1]
+                out_val[pos] = out_val[pos - 1]
+                pos -= 1
+            out_idx[pos] = j
+            out_val[pos] = v
+
+
+def _stack(matrices: list[CSR]) -> tuple[np.ndarray, ...]:
+    """Stack CSR matrices, columns sorted within rows: (indptr, indices, values, first
+    indptr slot of each).
 
     Pointers and indices are unsigned (see :func:`mpsflow.neighbors.unsigned`), values
     single precision (see :data:`PRECONDITIONER_DTYPE`); the outputs are allocated once
     and filled (no temporary copies).
     """
-    csr = [sp.csr_matrix(m) for m in matrices]
-    for m in csr:
-        m.sort_indices()
-    nnz = sum(m.nnz for m in csr)
-    ptr = np.zeros(sum(m.shape[0] + 1 for m in csr) or 1, dtype=np.uint64)
+    nnz = sum(int(m.indptr[-1]) for m in matrices)
+    ptr = np.zeros(sum(m.shape[0] + 1 for m in matrices) or 1, dtype=np.uint64)
     idx = np.empty(nnz, dtype=np.uint32)
     val = np.empty(nnz, dtype=PRECONDITIONER_DTYPE)
-    starts = np.zeros(max(len(csr), 1), dtype=np.int64)
+    starts = np.zeros(max(len(matrices), 1), dtype=np.int64)
     base, slot = 0, 0
-    for k, m in enumerate(csr):
+    for k, m in enumerate(matrices):
         starts[k] = slot
-        ptr[slot:slot + m.shape[0] + 1] = m.indptr
-        ptr[slot:slot + m.shape[0] + 1] += np.uint64(base)
-        idx[base:base + m.nnz] = m.indices
-        val[base:base + m.nnz] = m.data
-        base += m.nnz
+        _stack_rows(unsigned(m.indptr), unsigned(m.indices), m.data, ptr, idx, val, slot, base)
+        base += int(m.indptr[-1])
         slot += m.shape[0] + 1
     return ptr, idx, val, starts
 
 
-#: pyamg's interpolation for the hierarchy: "direct" builds in 38 ms instead of 55 ms
-#: ("classical") at 20k particles with the same iterations on a fresh hierarchy; over
-#: 200 flowing dam-break steps 9.8 instead of 9.6 iterations, 8 builds instead of 10,
-#: solve 24.4-24.6 against 26.1-27.0 ms per step.
-INTERPOLATION: str = "direct"
-
-
-def build_hierarchy(matrix: sp.csr_matrix, max_coarse: int = 200) -> Hierarchy:
+def build_hierarchy(matrix: sp.csr_matrix | CSRArrays, max_coarse: int = 200) -> Hierarchy:
     """Ruge-Stueben hierarchy of ``matrix`` (pyamg's classical AMG with direct
-    interpolation, :data:`INTERPOLATION`), flattened."""
-    levels = pyamg.ruge_stuben_solver(sp.csr_matrix(matrix), max_coarse=max_coarse,
-                                      interpolation=INTERPOLATION).levels
+    interpolation, built by :func:`~mpsflow.pressure.coarsening.ruge_stuben_levels`),
+    flattened. ``matrix`` is a scipy CSR matrix or the assembly's arrays."""
+    levels = ruge_stuben_levels(matrix.indptr, matrix.indices, matrix.data, max_coarse)
     sizes = np.asarray([lv.A.shape[0] for lv in levels], dtype=np.int64)
     row_offset = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.int64)
     a_ptr, a_idx, a_val, a_row = _stack([lv.A for lv in levels[1:]])
@@ -154,8 +166,10 @@ def build_hierarchy(matrix: sp.csr_matrix, max_coarse: int = 200) -> Hierarchy:
     a_lower_end = np.concatenate([d[1] for d in diagonals] or [np.zeros(1, dtype=np.uint64)])
     # the coarsest level's dense pseudo-inverse, of its single-precision values like the
     # other levels' sweeps (the cycle is then the V-cycle of the rounded hierarchy)
-    coarse_inverse = np.linalg.pinv(levels[-1].A.toarray().astype(PRECONDITIONER_DTYPE)
-                                    .astype(np.float64))
+    coarsest = levels[-1].A
+    dense = sp.csr_matrix((coarsest.data.astype(PRECONDITIONER_DTYPE), coarsest.indices,
+                           coarsest.indptr), shape=coarsest.shape).toarray()
+    coarse_inverse = np.linalg.pinv(dense.astype(np.float64))
     return Hierarchy(sizes, row_offset, a_ptr, a_idx, a_val, a_row, p_ptr, p_idx, p_val,
                      p_row, r_ptr, r_idx, r_val, r_row, a_inv_diag, a_lower_end,
                      np.ascontiguousarray(coarse_inverse))

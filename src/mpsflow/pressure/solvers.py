@@ -4,9 +4,10 @@ The PPE matrix is an SPD M-matrix, so conjugate gradients is the default;
 BiCGSTAB and a sparse direct solve are offered for comparison. Preconditioners:
 none, Jacobi (diagonal), and classical (Ruge-Stueben) algebraic multigrid from
 pyamg, the multigrid made for M-matrices, whose iteration count stays nearly
-flat as the particle number grows. pyamg builds the hierarchy; the V-cycle and,
-for CG, every matrix pass and vector update of the Krylov loop run in compiled,
-thread-parallel kernels (:mod:`mpsflow.pressure.amg`).
+flat as the particle number grows. The hierarchy is pyamg's, built by compiled
+kernels (:mod:`mpsflow.pressure.coarsening`); the V-cycle and, for CG, every matrix
+pass and vector update of the Krylov loop run in compiled, thread-parallel kernels
+(:mod:`mpsflow.pressure.amg`).
 
 An AMG hierarchy costs several solves to build, and the PPE matrix changes
 little from one step to the next. :class:`PPESolver` therefore keeps the
@@ -183,7 +184,7 @@ class PPESolver:
         # build of a process must match every later one (reproducible runs)
         limit_blas_threads()
         self._matrix, self._hierarchy = matrix, None  # the old one goes before the new one comes
-        self._hierarchy = build_hierarchy(_scipy(matrix))
+        self._hierarchy = build_hierarchy(matrix)
         self._age = 0
         self._baseline = 0
         self._extra = 0
