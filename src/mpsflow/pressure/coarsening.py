@@ -15,10 +15,12 @@ restriction R_l = P_l^T, every array in the same order with the same values.
   come out in reverse order of their first appearance; exact zeros are dropped).
   So every sum is added in the same order, without fused multiply-adds.
 
-What this saves is pyamg's and scipy's glue around those kernels: a second pass
-of each sparse product that only counts, an element-wise product and a COO round
-trip that only reorder the strength matrix, copies and index checks (measured:
-see docs/performance.md, eleventh pass).
+What this saves is pyamg's and scipy's glue around those kernels (an element-wise
+product and a COO round trip that only reorder the strength matrix, copies, index
+checks) and, in the compiled loops, jumps the processor mispredicts (measured: see
+docs/performance.md, eleventh pass). Every output is allocated to its exact size,
+counted first, as pyamg and scipy do: the peak memory of a large run stays where it
+was.
 """
 
 from __future__ import annotations
@@ -81,35 +83,47 @@ def _strength(ptr, idx, val, theta):  # noqa: ANN001, ANN202
     Pointers and columns are int32, pyamg's kernels' type.
     """
     n = ptr.shape[0] - 1
+    thresholds = np.empty(n)
     c_ptr = np.empty(n + 1, dtype=np.int32)
-    c_idx = np.empty(idx.shape[0], dtype=np.int32)
-    c_val = np.empty(idx.shape[0])
     s_ptr = np.empty(n + 1, dtype=np.int32)
-    s_idx = np.empty(idx.shape[0], dtype=np.int32)
     c_ptr[0] = 0
     s_ptr[0] = 0
-    nc = 0
-    ns = 0
     canonical = True  # A's columns increase in every row
-    for i in range(n):
+    for i in range(n):  # the counts first: the outputs are allocated to size
         largest = _DOUBLE_MIN
         for k in range(ptr[i], ptr[i + 1]):
             if idx[k] != i:
                 largest = max(largest, abs(val[k]))
         threshold = theta * largest
+        thresholds[i] = threshold
+        nc = 0
+        ns = 0
         previous = -1
         for k in range(ptr[i], ptr[i + 1]):  # without jumps: strong and weak entries mix
             j = np.int64(idx[k])
             canonical &= j > previous
             previous = j
             diagonal = j == i
+            nc += (val[k] != 0.0) if diagonal else (abs(val[k]) >= threshold)
+            ns += (not diagonal) & (abs(val[k]) >= threshold)
+        c_ptr[i + 1] = c_ptr[i] + nc
+        s_ptr[i + 1] = s_ptr[i] + ns
+    # one slot more: every entry is written, and the next one overwrites a weak one
+    c_idx = np.empty(c_ptr[n] + 1, dtype=np.int32)
+    c_val = np.empty(c_ptr[n] + 1)
+    s_idx = np.empty(s_ptr[n] + 1, dtype=np.int32)
+    for i in range(n):
+        threshold = thresholds[i]
+        nc = c_ptr[i]
+        ns = s_ptr[i]
+        for k in range(ptr[i], ptr[i + 1]):
+            j = np.int64(idx[k])
+            diagonal = j == i
             c_idx[nc] = j
             c_val[nc] = val[k]
             s_idx[ns] = j
             nc += (val[k] != 0.0) if diagonal else (abs(val[k]) >= threshold)
             ns += (not diagonal) & (abs(val[k]) >= threshold)
-        c_ptr[i + 1] = nc
-        s_ptr[i + 1] = ns
     if not canonical:  # (where A is canonical, so is C: its entries in A's order)
         for i in range(n):
             lo, hi = c_ptr[i], c_ptr[i + 1] - 1
@@ -125,7 +139,7 @@ def _strength(ptr, idx, val, theta):  # noqa: ANN001, ANN202
                     s_idx[pos] = s_idx[pos - 1]
                     pos -= 1
                 s_idx[pos] = j
-    return c_ptr, c_idx[:nc].copy(), c_val[:nc].copy(), s_ptr, s_idx[:ns].copy()
+    return c_ptr, c_idx[:-1], c_val[:-1], s_ptr, s_idx[:-1]
 
 
 @njit(cache=True)
@@ -152,18 +166,38 @@ def _transpose(ptr, idx, val, n_cols):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True)
-def _product(a_ptr, a_idx, a_val, b_ptr, b_idx, b_val, n_cols):  # noqa: ANN001, ANN202
+def _product_size(a_ptr, a_idx, b_ptr, b_idx, n_cols):  # noqa: ANN001, ANN202
+    """The number of entries of the sparse product A B before exact zeros are dropped
+    (distinct columns per row, summed over rows; scipy's ``csr_matmat_maxnnz``)."""
+    n = a_ptr.shape[0] - 1
+    last_row = np.full(n_cols, -1, dtype=np.int64)
+    total = 0
+    for i in range(n):
+        for jj in range(a_ptr[i], a_ptr[i + 1]):
+            j = a_idx[jj]
+            for kk in range(b_ptr[j], b_ptr[j + 1]):
+                k = b_idx[kk]
+                total += last_row[k] != i
+                last_row[k] = i
+    return total
+
+
+@njit(cache=True)
+def _product(a_ptr, a_idx, a_val, b_ptr, b_idx, b_val, n_cols, size):  # noqa: ANN001, ANN202
     """The sparse product A B as scipy's ``csr_matmat`` computes it: row by row, the
     terms a_ij b_jk added into a dense accumulator in the order of A's row and B's rows,
-    the row's columns then listed from the last first seen, exact zeros dropped. One pass
-    (scipy counts in a first one): the output grows by doubling."""
+    the row's columns then listed from the last first seen, exact zeros dropped.
+
+    ``size`` is :func:`_product_size` (the outputs are allocated to it, as scipy does:
+    at a million particles a buffer of a guessed size raised the run's peak memory by
+    some 180 MB); where exact zeros were dropped, the outputs are views of shorter
+    length."""
     n = a_ptr.shape[0] - 1
     after = np.full(n_cols, -1, dtype=np.int64)
     sums = np.zeros(n_cols)
     c_ptr = np.empty(n + 1, dtype=np.int32)
-    capacity = max(16, 2 * (np.int64(a_ptr[n]) + np.int64(b_ptr[b_ptr.shape[0] - 1])))
-    c_idx = np.empty(capacity, dtype=np.int32)
-    c_val = np.empty(capacity)
+    c_idx = np.empty(size, dtype=np.int32)
+    c_val = np.empty(size)
     c_ptr[0] = 0
     nnz = 0
     for i in range(n):
@@ -180,23 +214,25 @@ def _product(a_ptr, a_idx, a_val, b_ptr, b_idx, b_val, n_cols):  # noqa: ANN001,
                 after[k] = head if first else old
                 head = k if first else head
                 length += first
-        if nnz + length > capacity:
-            capacity = max(2 * capacity, nnz + length)
-            grown_idx = np.empty(capacity, dtype=np.int32)
-            grown_val = np.empty(capacity)
-            grown_idx[:nnz] = c_idx[:nnz]
-            grown_val[:nnz] = c_val[:nnz]
-            c_idx, c_val = grown_idx, grown_val
         for _ in range(length):
-            c_idx[nnz] = head
-            c_val[nnz] = sums[head]
-            nnz += sums[head] != 0.0
+            value = sums[head]
+            if value != 0.0:
+                c_idx[nnz] = head
+                c_val[nnz] = value
+                nnz += 1
             previous = head
             head = after[head]
             after[previous] = -1
             sums[previous] = 0.0
         c_ptr[i + 1] = nnz
-    return c_ptr, c_idx[:nnz].copy(), c_val[:nnz].copy()
+    return c_ptr, c_idx[:nnz], c_val[:nnz]
+
+
+def _multiply(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...], n_cols: int
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The product of two CSR matrices given as (pointers, columns, values), integers
+    unsigned (:func:`_product`, its size counted first)."""
+    return _product(*a, *b, n_cols, _product_size(a[0], a[1], b[0], b[1], n_cols))
 
 
 def _unsigned(m: CSR) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -245,9 +281,9 @@ def ruge_stuben_levels(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray
             break
         p, r = step
         levels.append(Level(a, p, r))
-        ra_ptr, ra_idx, ra_val = _product(*_unsigned(r), *_unsigned(a), a.shape[1])
+        ra_ptr, ra_idx, ra_val = _multiply(_unsigned(r), _unsigned(a), a.shape[1])
         nc = r.shape[0]
-        a = CSR(*_product(unsigned(ra_ptr), unsigned(ra_idx), ra_val, *_unsigned(p), nc),
+        a = CSR(*_multiply((unsigned(ra_ptr), unsigned(ra_idx), ra_val), _unsigned(p), nc),
                 (nc, nc))
     levels.append(Level(a, None, None))
     return levels
