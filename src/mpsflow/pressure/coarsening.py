@@ -230,15 +230,12 @@ def _product(a_ptr, a_idx, a_val, b_ptr, b_idx, b_val, n_cols, size):  # noqa: A
 
 def _multiply(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...], n_cols: int
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The product of two CSR matrices given as (pointers, columns, values), integers
-    unsigned (:func:`_product`, its size counted first)."""
-    return _product(*a, *b, n_cols, _product_size(a[0], a[1], b[0], b[1], n_cols))
-
-
-def _unsigned(m: CSR) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(pointers, columns, values) of ``m``, the integers viewed unsigned (see
+    """The product of two CSR matrices given as (pointers, columns, values, ...) by
+    :func:`_product`, its size counted first; the integers are handed over unsigned (see
     :func:`mpsflow.neighbors.unsigned`: measured, the product's pass 2x faster)."""
-    return unsigned(m.indptr), unsigned(m.indices), m.data
+    a_ptr, a_idx, b_ptr, b_idx = unsigned(a[0]), unsigned(a[1]), unsigned(b[0]), unsigned(b[1])
+    return _product(a_ptr, a_idx, a[2], b_ptr, b_idx, b[2], n_cols,
+                    _product_size(a_ptr, a_idx, b_ptr, b_idx, n_cols))
 
 
 def _coarsen(a: CSR) -> tuple[CSR, CSR] | None:
@@ -271,6 +268,9 @@ def ruge_stuben_levels(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray
     docstring): coarsened while a level has more than ``max_coarse`` rows and there are
     fewer than ``max_levels`` levels."""
     n = indptr.shape[0] - 1
+    if int(indptr[-1]) > np.iinfo(np.int32).max:
+        raise ValueError(f"PPE matrix with {int(indptr[-1])} entries: the AMG set-up takes "
+                         f"at most {np.iinfo(np.int32).max} (32-bit indices, pyamg's kernels)")
     a = CSR(np.ascontiguousarray(indptr, dtype=np.int32),
             np.ascontiguousarray(indices, dtype=np.int32),
             np.ascontiguousarray(data, dtype=np.float64), (n, n))
@@ -281,9 +281,7 @@ def ruge_stuben_levels(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray
             break
         p, r = step
         levels.append(Level(a, p, r))
-        ra_ptr, ra_idx, ra_val = _multiply(_unsigned(r), _unsigned(a), a.shape[1])
         nc = r.shape[0]
-        a = CSR(*_multiply((unsigned(ra_ptr), unsigned(ra_idx), ra_val), _unsigned(p), nc),
-                (nc, nc))
+        a = CSR(*_multiply(_multiply(r, a, a.shape[1]), p, nc), (nc, nc))
     levels.append(Level(a, None, None))
     return levels
