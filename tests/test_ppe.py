@@ -10,6 +10,7 @@ the diagonal only; dummies take no part.
 from __future__ import annotations
 
 import math
+import weakref
 
 import numpy as np
 import pytest
@@ -627,9 +628,11 @@ def test_ppe_solver_rebuilds_when_extra_iterations_add_up_to_a_build(monkeypatch
     def fake_solve(matrix, rhs, x0=None, **_):
         return solvers.SolveResult(np.zeros(rhs.shape[0]), next(script), 0.0, True)
 
+    build = solvers.build_hierarchy
+
     def fake_build(matrix):
         builds_at.append(len(calls))
-        return object()
+        return build(matrix)
 
     monkeypatch.setattr(solvers, "solve_ppe", fake_solve)
     monkeypatch.setattr(solvers, "build_hierarchy", fake_build)
@@ -671,3 +674,31 @@ def test_ppe_solver_reuses_amg_hierarchy_and_restores_it(lattice_ppe):
     assert jacobi.state() == {} and jacobi.solve(smaller, smaller @ x_exact[:-3]).converged
     with pytest.raises(ValueError, match="preconditioner"):
         PPESolver("cg", "ilu")
+
+
+def test_ppe_solver_keeps_hierarchy_not_matrix_and_reads_legacy_state(lattice_ppe):
+    # The solver's state is its hierarchy: the matrix it was built from is let go (it
+    # would double the assembly's peak memory), a restored twin holds the same arrays,
+    # and the state of older checkpoints (the matrix) is rebuilt into the same hierarchy.
+    system, x_exact = lattice_ppe
+    solver = PPESolver("cg", "amg", rtol=1e-10)
+    matrix = system.matrix.copy()
+    solver.solve(matrix, matrix @ x_exact)
+    gone = weakref.ref(matrix)
+    del matrix
+    assert gone() is None
+    state = solver.state()
+    fresh = build_hierarchy(system.matrix).arrays()
+    legacy = {"data": system.matrix.data, "indices": system.matrix.indices,
+              "indptr": system.matrix.indptr, "shape": np.asarray(system.matrix.shape),
+              "age": state["age"]}
+    for source in (state, legacy):
+        twin = PPESolver("cg", "amg", rtol=1e-10)
+        twin.load_state(source)
+        restored = twin.state()
+        assert restored.keys() == state.keys()
+        for name, array in fresh.items():
+            assert restored[name].dtype == array.dtype and np.array_equal(restored[name], array)
+        assert list(restored["age"]) == list(state["age"])
+    with pytest.raises(ValueError, match="missing arrays a_ptr"):
+        PPESolver("cg", "amg").load_state({k: v for k, v in state.items() if k != "a_ptr"})

@@ -16,16 +16,17 @@ key                    content
 ``next_probe``         the next probe time (s)
 ``probe_rows``         the probe series recorded so far (rows x columns)
 ``nlist.reference``    positions the neighbour list was last built from
-``solver.*``           the matrix the PPE solver's AMG hierarchy was built from, its age
-                       (absent for the other preconditioners)
+``solver.*``           the PPE solver's AMG hierarchy (its arrays, :class:`~mpsflow.pressure.
+                       amg.Hierarchy`) and its age (absent for the other preconditioners;
+                       checkpoints of earlier versions hold the matrix it was built from)
 ``run``                run statistics, phase times, initial counts, health monitor state
                        (JSON text)
 ``writer.*``           the results writer's own schedule (frames, step table)
 ===================== =================================================================
 
 The neighbour list is rebuilt from ``nlist.reference`` on restore, so a resumed run
-meets exactly the pair lists of an uninterrupted one, and the AMG hierarchy is
-rebuilt from its stored matrix: the run continues bit for bit.
+meets exactly the pair lists of an uninterrupted one, and the AMG hierarchy is the
+stored one: the run continues bit for bit.
 
 This module only builds and reads mappings; it writes no files.
 """

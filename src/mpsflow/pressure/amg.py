@@ -32,8 +32,8 @@ true Gauss-Seidel sweep.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields
 
 import numba
 import numpy as np
@@ -104,6 +104,20 @@ class Hierarchy:
     def levels(self) -> int:
         """Number of levels, the finest included."""
         return int(self.sizes.shape[0])
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The hierarchy's arrays by field name (not copied)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> Hierarchy:
+        """The hierarchy of :meth:`arrays` (e.g. read back from a checkpoint); each array
+        keeps the dtype it was stored with. ValueError names any missing field."""
+        names = [f.name for f in fields(cls)]
+        missing = [name for name in names if name not in arrays]
+        if missing:
+            raise ValueError(f"AMG hierarchy: missing arrays {', '.join(missing)}")
+        return cls(**{name: np.ascontiguousarray(arrays[name]) for name in names})
 
 
 @numba.njit(cache=True)

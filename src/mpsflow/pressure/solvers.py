@@ -20,13 +20,16 @@ reach ``rebuild_extra`` (about what a build costs, counted in CG iterations:
 waiting longer pays more in iterations than a build costs; measured in the
 flowing dam break at 20k particles, where a fresh hierarchy needs 8.5 iterations
 and one 100 steps old 11), or after ``reuse_steps`` steps. The rule counts
-iterations, not seconds, so a run is reproducible. The matrix the hierarchy was
-built from is part of the solver's state, so a run resumed from a checkpoint
-rebuilds the same hierarchy.
+iterations, not seconds, so a run is reproducible. The hierarchy's arrays are the
+solver's state: a run resumed from a checkpoint continues with the same hierarchy,
+and the matrix it was built from is not kept (at a million particles it is 236 MB,
+the hierarchy 117 MB; keeping it raised the peak memory of the next step's assembly
+by as much).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -164,7 +167,7 @@ class PPESolver:
         self.rebuild_extra = rebuild_extra
         #: Hierarchies built so far (a diagnostic).
         self.builds = 0
-        self._matrix: Matrix | None = None  # what the hierarchy was built from
+        self._shape: tuple[int, int] | None = None  # of the matrix the hierarchy was built from
         self._hierarchy: Hierarchy | None = None
         self._age = 0
         self._baseline = 0  # iterations of the first solve with the current hierarchy
@@ -172,19 +175,20 @@ class PPESolver:
 
     def reset(self) -> None:
         """Forget the hierarchy (the unknowns were renumbered); the next solve builds one."""
-        self._matrix, self._hierarchy = None, None
+        self._shape, self._hierarchy = None, None
 
     def _needs_build(self, matrix: Matrix) -> bool:
-        return (self._hierarchy is None or self._matrix is None
-                or self._matrix.shape != matrix.shape or self._age >= self.reuse_steps)
+        return (self._hierarchy is None or self._shape != tuple(matrix.shape)
+                or self._age >= self.reuse_steps)
 
     def _build(self, matrix: Matrix) -> None:
         # BLAS single-threaded before the first build too: the coarsest level's
         # pseudo-inverse (LAPACK) rounds differently with more threads, and the first
         # build of a process must match every later one (reproducible runs)
         limit_blas_threads()
-        self._matrix, self._hierarchy = matrix, None  # the old one goes before the new one comes
+        self._hierarchy = None  # the old one goes before the new one comes
         self._hierarchy = build_hierarchy(matrix)
+        self._shape = tuple(matrix.shape)
         self._age = 0
         self._baseline = 0
         self._extra = 0
@@ -213,24 +217,29 @@ class PPESolver:
         return result
 
     def state(self) -> dict[str, np.ndarray]:
-        """Arrays that restore this solver exactly (the hierarchy's source matrix, its age)."""
-        if self._matrix is None or self._hierarchy is None:
+        """Arrays that restore this solver exactly: its hierarchy's arrays (not copied)
+        and its age; empty without a hierarchy."""
+        if self._hierarchy is None:
             return {}
-        m = self._matrix
-        return {"data": m.data, "indices": m.indices, "indptr": m.indptr,
-                "shape": np.asarray(m.shape),
+        return {**self._hierarchy.arrays(),
                 "age": np.asarray([self._age, self._baseline, self.builds, self._extra])}
 
-    def load_state(self, state: dict[str, np.ndarray]) -> None:
-        """Restore what :meth:`state` returned (an empty dict: build on the next solve)."""
+    def load_state(self, state: Mapping[str, np.ndarray]) -> None:
+        """Restore what :meth:`state` returned (an empty mapping: build on the next
+        solve). The state of checkpoints written before the hierarchy was stored, the
+        matrix it was built from ("data", "indices", "indptr", "shape"), is rebuilt."""
         self.reset()
         if not state:
             return
-        shape = tuple(int(v) for v in state["shape"])
-        matrix = sp.csr_matrix((np.asarray(state["data"], dtype=np.float64),
-                                np.asarray(state["indices"]), np.asarray(state["indptr"])),
-                               shape=shape)
-        self._build(matrix)
+        if "data" in state:
+            shape = tuple(int(v) for v in state["shape"])
+            self._build(sp.csr_matrix((np.asarray(state["data"], dtype=np.float64),
+                                       np.asarray(state["indices"]),
+                                       np.asarray(state["indptr"])), shape=shape))
+        else:
+            self._hierarchy = Hierarchy.from_arrays(state)
+            n = int(self._hierarchy.sizes[0])
+            self._shape = (n, n)
         age = [int(v) for v in state["age"]]
         self._age, self._baseline, self.builds = age[:3]
         self._extra = age[3] if len(age) > 3 else 0  # checkpoints before rebuild_extra
