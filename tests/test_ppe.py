@@ -700,5 +700,12 @@ def test_ppe_solver_keeps_hierarchy_not_matrix_and_reads_legacy_state(lattice_pp
         for name, array in fresh.items():
             assert restored[name].dtype == array.dtype and np.array_equal(restored[name], array)
         assert list(restored["age"]) == list(state["age"])
+    # a hierarchy due for a rebuild is let go at once (a snapshot of the state then
+    # holds none while the next one is built)
+    short = PPESolver("cg", "amg", rtol=1e-10, reuse_steps=1)
+    short.solve(system.matrix, system.matrix @ x_exact)
+    assert short.state() == {} and short.builds == 1
+    short.solve(system.matrix, system.matrix @ x_exact)
+    assert short.builds == 2
     with pytest.raises(ValueError, match="missing arrays a_ptr"):
         PPESolver("cg", "amg").load_state({k: v for k, v in state.items() if k != "a_ptr"})

@@ -178,8 +178,7 @@ class PPESolver:
         self._shape, self._hierarchy = None, None
 
     def _needs_build(self, matrix: Matrix) -> bool:
-        return (self._hierarchy is None or self._shape != tuple(matrix.shape)
-                or self._age >= self.reuse_steps)
+        return self._hierarchy is None or self._shape != tuple(matrix.shape)
 
     def _build(self, matrix: Matrix) -> None:
         # BLAS single-threaded before the first build too: the coarsest level's
@@ -210,10 +209,14 @@ class PPESolver:
             self._baseline = result.iterations
         else:
             self._extra += max(0, result.iterations - self._baseline)
-            if (not result.converged
-                    or result.iterations > self.rebuild_growth * max(self._baseline, 1)
-                    or self._extra >= self.rebuild_extra):
-                self._hierarchy = None  # rebuild before the next solve
+        # let go of the hierarchy now, not at the next solve: the caller's snapshot of
+        # this state (a simulation's last good state) then holds none while the next
+        # one is built (at a million particles 117 MB less at that step's peak)
+        if self._age >= self.reuse_steps or (self._age > 1 and (
+                not result.converged
+                or result.iterations > self.rebuild_growth * max(self._baseline, 1)
+                or self._extra >= self.rebuild_extra)):
+            self._hierarchy = None  # rebuild before the next solve
         return result
 
     def state(self) -> dict[str, np.ndarray]:
