@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 
 from mpsflow import operators as op
 from mpsflow.kernels import quadratic_alpha
-from mpsflow.neighbors import find_pairs
+from mpsflow.neighbors import find_pairs, unsigned
 from mpsflow.particles import DUMMY, FLUID, WALL
 from mpsflow.pressure import (
     PRECONDITIONERS,
@@ -36,6 +36,8 @@ from mpsflow.pressure import (
 from mpsflow.pressure.amg import (
     BLOCK,
     PRECONDITIONER_DTYPE,
+    _diagonal,
+    _fine_arrays,
     apply_v_cycle,
     build_hierarchy,
 )
@@ -409,6 +411,34 @@ def test_compiled_v_cycle_is_spd_and_contracts(grid):
     x = rng.standard_normal(n)
     err = x - apply_v_cycle(h, a, a @ x)
     assert np.sqrt(err @ (a @ err)) < 0.15 * np.sqrt(x @ (a @ x))  # energy norm
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(1, 60), st.floats(0.0, 1.0), st.integers(0, 2**32 - 1))
+def test_diagonal_arrays_match_a_direct_reading(n, density, seed):
+    # the single-precision copy, inverse diagonal and lower-part ends of the V-cycle's
+    # matrices (fine level: _fine_arrays, coarse levels: _diagonal) against reading them
+    # off the matrix: rows without a diagonal, with a zero one, or empty get 1/a_ii = 0
+    rng = np.random.default_rng(seed)
+    a = sp.random(n, n, density=density, random_state=rng, format="csr")
+    a.data -= 0.5
+    a.setdiag(np.where(rng.uniform(size=n) < 0.3, 0.0, 1.0 + rng.uniform(size=n)))
+    a = a.tocoo()
+    keep = (a.row != a.col) | (a.row != n // 2)  # one diagonal entry absent altogether
+    a = sp.csr_matrix((a.data[keep], (a.row[keep], a.col[keep])), shape=(n, n))
+    a.sort_indices()
+    ptr, idx = a.indptr.astype(np.uint64), unsigned(a.indices)
+    single, inv_diag, lower_end = _fine_arrays(ptr, idx, a.data)
+    diag = a.diagonal().astype(PRECONDITIONER_DTYPE).astype(np.float64)
+    expected = np.divide(1.0, diag, out=np.zeros(n), where=diag != 0.0)
+    starts = a.indptr[:-1]
+    below = np.array([np.count_nonzero(a.indices[a.indptr[i]:a.indptr[i + 1]] < i)
+                      for i in range(n)])
+    assert np.array_equal(single, a.data.astype(PRECONDITIONER_DTYPE))
+    assert np.array_equal(inv_diag, expected)
+    assert np.array_equal(lower_end, (starts + below).astype(np.uint64))
+    coarse_inv, coarse_end = _diagonal(ptr, idx, single, 0, n)
+    assert np.array_equal(coarse_inv, expected) and np.array_equal(coarse_end, lower_end)
 
 
 def test_v_cycle_reads_no_workspace_entry_it_has_not_written(monkeypatch):

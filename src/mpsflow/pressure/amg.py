@@ -241,17 +241,23 @@ def _spmv(ptr, idx, val, row0, x, b, out, mode):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True, inline="always")
+def _inverse_diagonal(idx, val, i, k, end):  # noqa: ANN001, ANN202
+    """1 / a_ii when entry k, the first of row i with j >= i (the row ends before
+    ``end``), is its diagonal and not 0; else 0 (the sweeps then leave that row)."""
+    return 1.0 / val[k] if k < end and idx[k] == i and val[k] != 0.0 else 0.0
+
+
+@numba.njit(cache=True, inline="always")
 def _row_diagonal(ptr, idx, val, row0, i):  # noqa: ANN001, ANN202
     """For row i of the stacked CSR matrix whose row pointers start at ptr[row0]
-    (columns sorted): 1 / a_ii (0 where the diagonal is 0 or missing: the sweeps then
-    leave that row) and the position in ``idx`` of the row's first entry with j >= i
-    (where its strictly lower part ends)."""
-    end = ptr[row0 + i + 1]
-    for k in range(ptr[row0 + i], end):
-        j = idx[k]
-        if j >= i:
-            return (1.0 / val[k] if j == i and val[k] != 0.0 else 0.0), k
-    return 0.0, end
+    (columns sorted): :func:`_inverse_diagonal` and the position in ``idx`` of the row's
+    first entry with j >= i (where its strictly lower part ends), found by counting the
+    entries below it: no jump out of the loop (see :func:`_fine_arrays`)."""
+    start, end = ptr[row0 + i], ptr[row0 + i + 1]
+    below = np.uint64(0)
+    for k in range(start, end):
+        below += np.uint64(idx[k] < i)
+    return _inverse_diagonal(idx, val, i, start + below, end), start + below
 
 
 @numba.njit(cache=True)
@@ -269,15 +275,24 @@ def _diagonal(ptr, idx, val, row0, n):  # noqa: ANN001, ANN202
 @numba.njit(cache=True, parallel=PARALLEL)
 def _fine_arrays(ptr, idx, val):  # noqa: ANN001, ANN202
     """The values of the matrix being solved in :data:`PRECONDITIONER_DTYPE`, and
-    :func:`_row_diagonal` of each of its rows, in one pass parallel over rows."""
+    :func:`_row_diagonal` of each of its rows, in one pass parallel over rows: each
+    row's values are copied and its entries below the diagonal counted in the same
+    loop. Measured at 20k particles, one thread: 430 -> 270 us for a flowing system
+    (the search that stopped at the diagonal jumped out at a different place in
+    every row), 270 -> 260 us from rest."""
     n = ptr.shape[0] - 1
     single = np.empty(val.shape[0], dtype=PRECONDITIONER_DTYPE)
     inv_diag = np.zeros(n)
     lower_end = np.empty(n, dtype=np.uint64)
     for i in prange(n):
-        for k in range(ptr[i], ptr[i + 1]):
+        start, end = ptr[i], ptr[i + 1]
+        row = np.uint32(i)
+        below = np.uint64(0)
+        for k in range(start, end):
             single[k] = val[k]
-        inv_diag[i], lower_end[i] = _row_diagonal(ptr, idx, single, 0, i)
+            below += np.uint64(idx[k] < row)
+        lower_end[i] = start + below
+        inv_diag[i] = _inverse_diagonal(idx, single, row, start + below, end)
     return single, inv_diag, lower_end
 
 
