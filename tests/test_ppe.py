@@ -200,20 +200,23 @@ def test_matrix_is_symmetric_m_matrix(laplacian, seed):
 @pytest.mark.parametrize("laplacian", ["sph", "mps"])
 @pytest.mark.parametrize("surface_rows", [False, True])
 def test_one_and_several_threads_assemble_the_same_matrix(monkeypatch, laplacian, surface_rows):
-    # The assembly's second pass moves the entries in place on one thread and writes new
-    # arrays in parallel on several; the matrices must be identical, bit for bit.
+    # The assembly's second pass moves the entries in place, in one part of rows per
+    # thread, the first rows of each part through a buffer; the matrices must be
+    # identical, bit for bit, for any number of parts (here up to parts of a few rows,
+    # whose entries all land on an earlier part's slots: buffered whole).
     from mpsflow.pressure import ppe
 
     pos, kind, surface = _disordered_tank(3)
     matrices = []
-    for threads in (1, 2):
+    for threads in (1, 2, 3, 8, 200):
         monkeypatch.setattr(ppe, "get_num_threads", lambda threads=threads: threads)
         matrices.append(assemble(pos, kind, surface, laplacian=laplacian,
                                  surface_rows=surface_rows).matrix)
-    one, several = matrices
-    for name in ("indptr", "indices", "data"):
-        np.testing.assert_array_equal(getattr(one, name), getattr(several, name))
-    assert one.nnz > 5 * one.shape[0]
+    one = matrices[0]
+    assert one.nnz > 5 * one.shape[0] and one.shape[0] < 4 * 200
+    for several in matrices[1:]:
+        for name in ("indptr", "indices", "data"):
+            np.testing.assert_array_equal(getattr(one, name), getattr(several, name))
 
 
 @pytest.mark.parametrize("laplacian", ["sph", "mps"])

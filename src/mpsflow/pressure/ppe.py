@@ -19,11 +19,12 @@ Rows are assembled directly in CSR form by compiled code: one pass, parallel
 over rows and SIMD over each row's pairs, writes every pair's coefficient into
 slots sized by the row's neighbour count, sums the diagonal and counts the
 entries the row keeps; a second pass writes each row's kept entries to its CSR
-place, inserting the diagonal (column indices sorted). On one thread the second
-pass moves the entries in place and the arrays are shrunk to them (no second
-copy of the matrix); on several threads it runs in parallel into new arrays
-(measured at 100k particles, two threads: 6.4 -> 1.9 ms, the assembly 17.6 -> 9.3
-ms; on one thread the in-place pass is as fast at 100k and faster at 1M).
+place, inserting the diagonal (column indices sorted). The second pass moves the
+entries in place, in contiguous parts of rows run in parallel, and the arrays are
+shrunk to them: no second copy of the matrix on any number of threads (a part's
+first rows, whose entries would land on slots of the part before it not yet read,
+go through a small buffer; 3 % of the entries at 20k particles on two threads).
+Into new arrays instead, two threads held 157 MB more at a million particles.
 """
 
 from __future__ import annotations
@@ -186,24 +187,45 @@ def _write_row(role, i, r, indptr, indices, src, q, diagonal, slots, cols, vals)
         vals[q] = diagonal
 
 
-@njit(cache=True)
-def _write_rows_in_place(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, cols, vals):
-    """Second pass on one thread: each row's kept entries move from its slots in ``vals``
-    to its CSR positions row_ptr[r] .. row_ptr[r+1]-1, in place, in row order (a row's
-    CSR position never lies past its slots)."""
-    for r in range(rows.shape[0]):
-        _write_row(role, rows[r], r, indptr, indices, slot_ptr[r] + 1, row_ptr[r],
-                   diagonal[r], vals, cols, vals)
-
-
 @njit(cache=True, parallel=PARALLEL)
-def _write_rows_parallel(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, slots, cols,
-                         vals):
-    """Second pass on several threads: each row's kept entries go from its slots in
-    ``slots`` to its CSR positions in the new arrays ``cols`` and ``vals``."""
-    for r in prange(rows.shape[0]):
-        _write_row(role, rows[r], r, indptr, indices, slot_ptr[r] + 1, row_ptr[r],
-                   diagonal[r], slots, cols, vals)
+def _write_rows(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, cols, vals, parts):
+    """Second pass: each row's kept entries move from its slots in ``vals`` to its CSR
+    positions row_ptr[r] .. row_ptr[r+1]-1 of ``cols`` and ``vals``, in place.
+
+    The rows are cut into ``parts`` contiguous parts, run in parallel, each in row
+    order: a row's CSR positions never lie past its slots, so within a part nothing is
+    written over a slot before it is read. Across parts, the first rows of part c
+    whose positions start below part c's first slot (the part before may not have read
+    those slots yet) are written to a buffer and copied to their place after all parts
+    are done. With one part nothing is buffered.
+    """
+    m = rows.shape[0]
+    first = np.empty(parts + 1, dtype=np.int64)  # part c: rows first[c] .. first[c+1]-1
+    for c in range(parts + 1):
+        first[c] = c * m // parts
+    split = np.empty(parts, dtype=np.int64)  # part c buffers its rows before split[c]
+    buf_ptr = np.zeros(parts + 1, dtype=np.int64)
+    for c in range(parts):
+        r = first[c]
+        while r < first[c + 1] and row_ptr[r] < slot_ptr[first[c]]:
+            r += 1
+        split[c] = r
+        buf_ptr[c + 1] = buf_ptr[c] + row_ptr[r] - row_ptr[first[c]]
+    buf_cols = np.empty(buf_ptr[parts], dtype=np.int32)
+    buf_vals = np.empty(buf_ptr[parts])
+    for c in prange(parts):
+        shift = row_ptr[first[c]] - buf_ptr[c]  # CSR position q is buffer position q - shift
+        for r in range(first[c], split[c]):
+            _write_row(role, rows[r], r, indptr, indices, slot_ptr[r] + 1, row_ptr[r] - shift,
+                       diagonal[r], vals, buf_cols, buf_vals)
+        for r in range(split[c], first[c + 1]):
+            _write_row(role, rows[r], r, indptr, indices, slot_ptr[r] + 1, row_ptr[r],
+                       diagonal[r], vals, cols, vals)
+    for c in range(parts):
+        shift = row_ptr[first[c]] - buf_ptr[c]
+        for q in range(row_ptr[first[c]], row_ptr[split[c]]):
+            cols[q] = buf_cols[q - shift]
+            vals[q] = buf_vals[q - shift]
 
 
 @njit(cache=True, parallel=PARALLEL)
@@ -362,19 +384,10 @@ def assemble_ppe(
                        re_lap, c_mps, compressibility_diagonal, slot_ptr, slots, counts,
                        diagonal, grounded)
     row_ptr = _row_pointers(counts)
-    if get_num_threads() > 1:  # in parallel, into new arrays
-        cols = np.empty(row_ptr[-1], dtype=np.int32)
-        vals = np.empty(row_ptr[-1])
-        _write_rows_parallel(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, slots,
-                             cols, vals)
-        del slots
-    else:  # in place, shrunk afterwards: no second copy of the matrix
-        cols = np.empty(slot_ptr[-1], dtype=np.int32)
-        vals = slots
-        _write_rows_in_place(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, cols,
-                             vals)
-        cols.resize(row_ptr[-1], refcheck=False)
-        vals.resize(row_ptr[-1], refcheck=False)
+    cols, vals = np.empty(row_ptr[-1], dtype=np.int32), slots
+    _write_rows(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, cols, vals,
+                max(1, min(get_num_threads(), rows.shape[0])))
+    vals.resize(row_ptr[-1], refcheck=False)  # in place, shrunk: no second copy
     m = rows.shape[0]
     isolated = 0
     if m:
