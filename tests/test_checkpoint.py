@@ -70,6 +70,37 @@ def same_files(a: Path, b: Path) -> None:
         assert (a / "frames" / name).read_bytes() == (b / "frames" / name).read_bytes(), name
 
 
+def _steps_keep_their_starting_arrays(sim: Simulation, until) -> None:
+    sim.step()
+    while not until(sim):
+        before = {k: v.copy() for k, v in sim.state.arrays().items()}
+        step = sim.step_count
+        sim.step()
+        snap = sim.last_good
+        assert snap is not None and snap.step == step
+        for name, value in before.items():
+            assert np.array_equal(snap.arrays[name], value, equal_nan=True), name
+        assert not np.shares_memory(snap.arrays["position"], sim.state.position)
+
+
+def test_last_good_state_is_the_state_before_the_step() -> None:
+    # The snapshot holds the state's arrays without copying them: a step (the
+    # semi-implicit step, removing particles that left the domain) must leave the arrays
+    # it started from untouched. A dam break (pressures, walls), then a block falling out
+    # of its domain. (Sorting, every 100 steps, comes before the snapshot.)
+    sim = cases.dam_break(spacing=0.02)
+    _steps_keep_their_starting_arrays(sim, lambda s: s.step_count >= 30)
+    assert float(np.abs(sim.state.pressure).max()) > 100.0
+    sim = Simulation.from_dict({
+        "name": "drop", "particles": {"spacing": 0.02},
+        "fluid": [{"lower": [0.0, 0.1], "upper": [0.1, 0.2]}],
+        "domain": {"lower": [-0.1, 0.09], "upper": [0.2, 0.3]},
+        "time": {"end_time": 0.2}, "health": {"max_lost_fraction": 1.0},
+    })
+    _steps_keep_their_starting_arrays(sim, lambda s: s.lost > 0 or s.step_count >= 2000)
+    assert sim.lost > 0
+
+
 @pytest.mark.parametrize("preconditioner", ["jacobi", "amg"])
 def test_resumed_run_equals_uninterrupted_run_bit_for_bit(tmp_path: Path, one_thread,
                                                           preconditioner: str) -> None:

@@ -269,7 +269,10 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
             timer: PhaseTimer | None = None, solver: PPESolver | None = None) -> StepInfo:
     """Advance ``state`` by one semi-implicit step of size ``dt`` (section 8), in place.
 
-    ``solver`` carries the preconditioner between steps; a fresh one is used if omitted.
+    The state's arrays are replaced by new ones, never written into: a snapshot holding
+    the old arrays (:class:`~mpsflow.checkpoint.Snapshot`) keeps the state before the
+    step. ``solver`` carries the preconditioner between steps; a fresh one is used if
+    omitted.
     """
     timer = timer or PhaseTimer()
     solver = solver or make_solver(scheme)
