@@ -125,6 +125,10 @@ def test_bench_command_reports_throughput_and_phases(tmp_path: Path) -> None:
     assert min(runs) <= row["ms_per_step_median"] <= max(runs)
     assert row["threads"] == 1 and row["steps"] == 3 and row["particles"] > 250
     assert row["particle_steps_per_second"] > 0 and row["peak_rss_mb"] >= row["baseline_rss_mb"] > 0
+    assert row["peak_rss_mb"] == max(row["peak_rss_mb_runs"]) and len(row["peak_rss_mb_runs"]) == 2
+    assert row["bytes_per_particle"] == pytest.approx(
+        (row["peak_rss_mb"] - row["baseline_rss_mb"]) * 2**20 / row["particles"])
+    assert "bytes/particle" in result.output
     assert set(row["phase_ms_per_step"]) == set(PHASES)
     assert sum(row["phase_ms_per_step"].values()) <= row["ms_per_step"]
     bad = CliRunner().invoke(main, ["bench", "--source", "xdaf"])
@@ -139,10 +143,14 @@ def test_bench_rounds_interleave_configurations_and_pair_them(monkeypatch) -> No
 
     calls = []
     times = iter([10.0, 6.0, 40.0, 20.0, 12.0, 5.0, 44.0, 24.0])
+    peaks = iter([100.0, 90.0, 300.0, 310.0, 120.0, 80.0, 290.0, 330.0])
 
     def fake_run(size, threads, kwargs):
         calls.append((size, threads))
-        return {"particles": size, "threads": threads, "ms_per_step": next(times)}
+        peak = next(peaks)
+        return {"particles": size, "threads": threads, "ms_per_step": next(times),
+                "peak_rss_mb": peak, "baseline_rss_mb": 50.0,
+                "bytes_per_particle": (peak - 50.0) * 2**20 / size}
 
     monkeypatch.setattr(bench, "_run_isolated", fake_run)
     rows = bench.bench_rounds([100, 400], [1, 2], repeat=2, steps=3)
@@ -151,6 +159,10 @@ def test_bench_rounds_interleave_configurations_and_pair_them(monkeypatch) -> No
                                                               (2, 400)]
     assert rows[0]["ms_per_step_runs"] == [10.0, 12.0] and rows[0]["ms_per_step"] == 10.0
     assert rows[2]["ms_per_step_runs"] == [6.0, 5.0] and rows[2]["ms_per_step_median"] == 5.5
+    # the times of the fastest run, the memory of the run with the highest peak
+    assert rows[0]["peak_rss_mb_runs"] == [100.0, 120.0] and rows[0]["peak_rss_mb"] == 120.0
+    assert rows[0]["bytes_per_particle"] == pytest.approx(70.0 * 2**20 / 100)
+    assert rows[2]["peak_rss_mb"] == 90.0
     small, large = bench.thread_speedups(rows)
     assert small["particles"] == 100 and small["best"] == pytest.approx(10.0 / 5.0)
     assert small["paired"] == pytest.approx([10.0 / 6.0, 12.0 / 5.0])

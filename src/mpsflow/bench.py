@@ -76,6 +76,7 @@ def bench_step(size: int, steps: int = 40, warmup: int = 5, case: str = "dam-bre
     wall = time.perf_counter() - wall0
     cpu = time.process_time() - cpu0
     phases = {name: 1e3 * sim.timer.seconds.get(name, 0.0) / steps for name in PHASES}
+    peak = _peak_rss_mb()
     return {
         "case": case,
         "source": source,
@@ -95,8 +96,9 @@ def bench_step(size: int, steps: int = 40, warmup: int = 5, case: str = "dam-bre
         "other_ms_per_step": 1e3 * wall / steps - sum(phases.values()),
         "ppe_iterations_mean": iterations / steps,
         "ppe_builds": sim.solver.builds,
-        "peak_rss_mb": _peak_rss_mb(),
+        "peak_rss_mb": peak,
         "baseline_rss_mb": baseline,
+        "bytes_per_particle": (peak - baseline) * 2**20 / sim.state.n,
     }
 
 
@@ -115,10 +117,16 @@ def _run_isolated(size: int, threads: int, kwargs: dict[str, Any]) -> dict[str, 
 
 def _best_of(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """The fastest of ``runs`` (of one configuration), with ``ms_per_step_runs`` (every
-    run, in order) and ``ms_per_step_median`` added."""
+    run, in order) and ``ms_per_step_median`` added; its memory is that of the run with
+    the highest peak (``peak_rss_mb_runs``: every run's): the peak varies from run to
+    run (heap fragmentation), and a peak is a bound only as its largest value."""
     best = dict(min(runs, key=lambda r: r["ms_per_step"]))
     best["ms_per_step_runs"] = [r["ms_per_step"] for r in runs]
     best["ms_per_step_median"] = statistics.median(best["ms_per_step_runs"])
+    largest = max(runs, key=lambda r: r["peak_rss_mb"])
+    for key in ("peak_rss_mb", "baseline_rss_mb", "bytes_per_particle"):
+        best[key] = largest[key]
+    best["peak_rss_mb_runs"] = [r["peak_rss_mb"] for r in runs]
     return best
 
 
@@ -208,7 +216,7 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     """Benchmark rows as a Markdown table (phase columns in ms per step, those of the
     fastest run when a row was repeated)."""
     head = ["particles", "threads", "source", "from t (s)", "ms/step", "particle-steps/s", "PPE it",
-            *PHASES, "other", "peak RSS MB"]
+            *PHASES, "other", "peak RSS MB", "bytes/particle"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         runs = r.get("ms_per_step_runs", [r["ms_per_step"]])
@@ -219,7 +227,8 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
                  step,
                  f"{r['particle_steps_per_second']:,.0f}", f"{r['ppe_iterations_mean']:.1f}",
                  *(f"{r['phase_ms_per_step'][p]:.2f}" for p in PHASES),
-                 f"{r['other_ms_per_step']:.2f}", f"{r['peak_rss_mb']:.0f}"]
+                 f"{r['other_ms_per_step']:.2f}", f"{r['peak_rss_mb']:.0f}",
+                 f"{r['bytes_per_particle']:,.0f}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -451,7 +451,8 @@ def bench(sizes: str, threads: str | None, steps: int, warmup: int, repeat: int,
             console.print(f"{r['particles']:>9} particles  {r['threads']} thread(s)  "
                           f"{r['ms_per_step']:8.2f} ms/step  "
                           f"{r['particle_steps_per_second']:>11,.0f} particle-steps/s  "
-                          f"PPE {r['ppe_iterations_mean']:.1f} it  {r['peak_rss_mb']:.0f} MB")
+                          f"PPE {r['ppe_iterations_mean']:.1f} it  {r['peak_rss_mb']:.0f} MB "
+                          f"({r['bytes_per_particle']:,.0f} bytes/particle)")
             status.update(f"run {min(done + 1, total)} of {total}")
 
         rows = _bench.bench_rounds(
