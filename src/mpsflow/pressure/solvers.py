@@ -167,7 +167,6 @@ class PPESolver:
         self.rebuild_extra = rebuild_extra
         #: Hierarchies built so far (a diagnostic).
         self.builds = 0
-        self._shape: tuple[int, int] | None = None  # of the matrix the hierarchy was built from
         self._hierarchy: Hierarchy | None = None
         self._age = 0
         self._baseline = 0  # iterations of the first solve with the current hierarchy
@@ -175,10 +174,10 @@ class PPESolver:
 
     def reset(self) -> None:
         """Forget the hierarchy (the unknowns were renumbered); the next solve builds one."""
-        self._shape, self._hierarchy = None, None
+        self._hierarchy = None
 
     def _needs_build(self, matrix: Matrix) -> bool:
-        return self._hierarchy is None or self._shape != tuple(matrix.shape)
+        return self._hierarchy is None or int(self._hierarchy.sizes[0]) != matrix.shape[0]
 
     def _build(self, matrix: Matrix) -> None:
         # BLAS single-threaded before the first build too: the coarsest level's
@@ -187,7 +186,6 @@ class PPESolver:
         limit_blas_threads()
         self._hierarchy = None  # the old one goes before the new one comes
         self._hierarchy = build_hierarchy(matrix)
-        self._shape = tuple(matrix.shape)
         self._age = 0
         self._baseline = 0
         self._extra = 0
@@ -241,8 +239,6 @@ class PPESolver:
                                        np.asarray(state["indptr"])), shape=shape))
         else:
             self._hierarchy = Hierarchy.from_arrays(state)
-            n = int(self._hierarchy.sizes[0])
-            self._shape = (n, n)
         age = [int(v) for v in state["age"]]
         self._age, self._baseline, self.builds = age[:3]
         self._extra = age[3] if len(age) > 3 else 0  # checkpoints before rebuild_extra
