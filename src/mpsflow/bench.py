@@ -214,7 +214,7 @@ def machine() -> str:
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     """Benchmark rows as a Markdown table (phase columns in ms per step, those of the
-    fastest run when a row was repeated)."""
+    fastest run when a row was repeated; memory columns those of its highest peak)."""
     head = ["particles", "threads", "source", "from t (s)", "ms/step", "particle-steps/s", "PPE it",
             *PHASES, "other", "peak RSS MB", "bytes/particle"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
