@@ -186,6 +186,50 @@ def test_wall_crossing_is_reported_in_the_summary(monkeypatch: pytest.MonkeyPatc
     assert len(events) == 1 and events[0]["step"] == 4 and events[0]["ids"] == [vid]
 
 
+def test_particle_through_a_wall_and_out_of_the_domain_counts_as_both(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # One fluid particle ends a step behind the left wall, inside the domain (kept); another
+    # behind the floor and below the domain (removed): both are wall crossings, the
+    # second is also lost, and the summary counts only the first as still beyond the walls.
+    sim = Simulation.from_dict({
+        "name": "tank", "particles": {"spacing": 0.02},
+        "tank": {"lower": [0.0, 0.0], "upper": [0.3, 0.3], "wall_layers": 2, "dummy_layers": 2},
+        "fluid": [{"lower": [0.0, 0.0], "upper": [0.3, 0.1]}],
+        "domain": {"lower": [-0.1, -0.05], "upper": [0.4, 0.4]},
+        "time": {"end_time": 0.004}, "health": {"max_lost_fraction": 1.0},
+    })
+    picked = {}
+
+    def through(state):
+        # the removed particle comes first in the state: the screen must list the kept first
+        fluid = np.flatnonzero(state.kind == FLUID)
+        state.position[fluid[-1]] = [-0.75 * sim.spacing, 0.05]
+        state.position[fluid[0]] = [0.1, -0.08]  # below the domain
+        picked.update(kept=int(state.ids[fluid[-1]]), gone=int(state.ids[fluid[0]]))
+
+    fault_after(monkeypatch, 2, through)
+    screens = []
+    real_screen = sim.health.screen
+
+    def screen(*args):
+        screens.append(real_screen(*args))
+        return screens[-1]
+
+    monkeypatch.setattr(sim.health, "screen", screen)
+    result = sim.run()
+    kept_id, gone_id = picked["kept"], picked["gone"]
+    second = screens[1]
+    assert (second.outside, second.beyond_walls, second.crossed_kept) == (1, 2, 1)
+    assert second.crossed_ids.tolist() == [kept_id, gone_id]  # kept first
+    assert sim.lost == 1 and gone_id not in sim.state.ids
+    walls = result.summary["particles_through_walls"]
+    assert walls["ever"] == 2 and sorted(walls["ids"]) == sorted([kept_id, gone_id])
+    events = [e for e in result.summary["health_events"] if e["kind"] == "wall_crossing"]
+    assert len(events) == 1 and events[0]["step"] == 2
+    assert events[0]["ids"] == [kept_id, gone_id]
+    assert [e["kind"] for e in result.summary["health_events"]].count("fluid_lost") == 1
+
+
 def test_cli_health_stop_is_one_line_with_status_3(tmp_path: Path) -> None:
     out = tmp_path / "r"
     proc = subprocess.run(
@@ -204,10 +248,10 @@ def test_cli_health_stop_is_one_line_with_status_3(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("seed", range(5))
 def test_compiled_screens_match_numpy(seed):
-    # The per-step screens (health.py, particles.py) are compiled single passes; they
+    # The per-step screen (health._screen) and max_speed are compiled single passes; they
     # must flag exactly what the numpy expressions they replaced flag, NaN and inf included.
-    from mpsflow.health import _non_finite
-    from mpsflow.particles import ALL_KINDS, WALL, fluid_outside_box, max_speed
+    from mpsflow.health import BEYOND_WALLS, NON_FINITE, OUTSIDE_DOMAIN, _screen
+    from mpsflow.particles import ALL_KINDS, WALL, max_speed
 
     rng = np.random.default_rng(seed)
     for _ in range(40):
@@ -220,15 +264,25 @@ def test_compiled_screens_match_numpy(seed):
             arr[hit] = rng.choice([np.nan, np.inf, -np.inf], int(hit.sum()))
         kind = rng.choice([FLUID, WALL], n).astype(np.int8)
         lo, up = np.zeros(d), np.ones(d)
+        wall_lo, wall_up = np.full(d, 0.1), np.full(d, 0.9)
+        fluid = kind == FLUID
         inside = np.all((pos >= lo) & (pos <= up), axis=1)
-        assert np.array_equal(fluid_outside_box(pos, kind, lo, up, False),
-                              (kind == FLUID) & ~inside)
-        below_top = (pos >= lo).all(axis=1) & (pos[:, :-1] <= up[:-1]).all(axis=1)
-        assert np.array_equal(fluid_outside_box(pos, kind, lo, up, True),
-                              (kind == FLUID) & ~below_top & (pos[:, -1] < up[-1]))
+        in_tank = (pos >= wall_lo).all(axis=1) & (pos[:, :-1] <= wall_up[:-1]).all(axis=1)
+        beyond = fluid & ~in_tank & (pos[:, -1] < wall_up[-1])
         finite = np.isfinite(p) & np.isfinite(pos).all(axis=1) & np.isfinite(vel).all(axis=1)
-        assert np.array_equal(_non_finite(p, pos, vel), ~finite)
-        for only, rows in ((FLUID, kind == FLUID), (ALL_KINDS, np.ones(n, dtype=bool))):
+        kept = fluid & inside
+        speed2 = np.einsum("ij,ij->i", vel[kept], vel[kept])
+        for walls in (True, False):
+            flags = np.empty(n, dtype=np.uint8)
+            counts = _screen(p, pos, vel, kind, lo, up, wall_lo, wall_up, walls, flags)
+            assert np.array_equal((flags & NON_FINITE) != 0, ~finite)
+            assert np.array_equal((flags & OUTSIDE_DOMAIN) != 0, fluid & ~inside)
+            assert np.array_equal((flags & BEYOND_WALLS) != 0, beyond & walls)
+            assert not (flags & ~np.uint8(7)).any()
+            assert counts[:3] == ((~finite).sum(), (fluid & ~inside).sum(), (beyond & walls).sum())
+            if np.isfinite(speed2).all():  # NaN speeds: the screen raises before using them
+                np.testing.assert_allclose(counts[3], speed2.max(initial=0.0), rtol=1e-14)
+        for only, rows in ((FLUID, fluid), (ALL_KINDS, np.ones(n, dtype=bool))):
             v = vel[rows]
             speed = np.sqrt(np.einsum("ij,ij->i", v, v))
             fastest = max_speed(vel, kind, only)

@@ -35,12 +35,21 @@ import numpy as np
 from numba import njit, prange
 
 from .compiled import PARALLEL
-from .particles import FLUID, ParticleState, fluid_outside_box, max_speed, row_components
+from .particles import FLUID, ParticleState, row_components
 
 #: Most events of one kind kept in the list; later ones are only counted.
 MAX_EVENTS_PER_KIND: int = 20
 #: Default ``health.dt_min`` as a fraction of ``time.dt_max``.
 DT_MIN_FRACTION: float = 1e-3
+
+#: Bits of :attr:`StepScreen.flags`: a NaN or inf in the particle's pressure, position or
+#: velocity; a fluid particle outside the domain (removed as lost); a fluid particle
+#: beyond the tank's walls (see :meth:`HealthMonitor.screen`).
+NON_FINITE: int = 1
+OUTSIDE_DOMAIN: int = 2
+BEYOND_WALLS: int = 4
+#: Particles per block of :func:`_screen`'s parallel pass.
+_SCREEN_BLOCK: int = 1024
 
 
 class SimulationError(RuntimeError):
@@ -85,6 +94,40 @@ def _when(step: int, time: float) -> str:
     return f"step {step}, t = {time:.6g} s"
 
 
+@dataclass(frozen=True)
+class StepScreen:
+    """What :meth:`HealthMonitor.screen` found in the state after a step, before the
+    particles outside the domain are removed.
+
+    ``flags`` holds one byte per particle of that state (:data:`NON_FINITE`,
+    :data:`OUTSIDE_DOMAIN`, :data:`BEYOND_WALLS`), the counts how many carry each flag,
+    and ``fluid_speed_max`` is the largest speed of the fluid particles inside the
+    domain (those the step keeps). ``crossed_ids`` and ``crossed_positions`` are the
+    ids and positions of the particles beyond the walls, those the step keeps first,
+    then those it removes.
+    """
+
+    flags: np.ndarray
+    non_finite: int
+    outside: int
+    beyond_walls: int
+    fluid_speed_max: float
+    crossed_ids: np.ndarray
+    crossed_positions: np.ndarray
+
+    def outside_mask(self) -> np.ndarray:
+        """Mask of the fluid particles outside the domain (those a step removes)."""
+        return (self.flags & OUTSIDE_DOMAIN) != 0
+
+    @property
+    def crossed_kept(self) -> int:
+        """How many of the particles beyond the walls stay in the state."""
+        if not self.beyond_walls:
+            return 0
+        both = BEYOND_WALLS | OUTSIDE_DOMAIN
+        return int(np.count_nonzero((self.flags & both) == BEYOND_WALLS))
+
+
 class HealthMonitor:
     """Applies the health checks of a resolved configuration to a running simulation.
 
@@ -110,6 +153,9 @@ class HealthMonitor:
         self.initial_fluid = initial_fluid
         self.domain = domain
         self.tank_bounds = tank_bounds
+        # the boxes of :meth:`screen` (the domain stands in for absent walls)
+        self._screen_boxes = tuple(np.asarray(b, dtype=float) for b in (
+            *domain, *(tank_bounds if tank_bounds is not None else domain)))
         self.events: list[HealthEvent] = []
         self.suppressed: dict[str, int] = {}
         self.unconverged_streak = 0
@@ -171,15 +217,30 @@ class HealthMonitor:
             f"{_when(step + 1, time)}: adaptive dt = {dt:.3g} s fell below health.dt_min = "
             f"{self.dt_min:.3g} s{where}", True, ids, pos, float(dt)))
 
+    def screen(self, state: ParticleState, step: int, time: float) -> StepScreen:
+        """The state after step ``step`` (at ``time``), in one compiled pass
+        (:func:`_screen`): raises :class:`SimulationError` for a NaN or inf in a pressure,
+        position or velocity; flags the fluid particles outside the domain and those
+        beyond the walls (:meth:`check_step` reports them), and finds the largest speed
+        of the fluid particles inside the domain (the speed check's)."""
+        flags = np.empty(state.n, dtype=np.uint8)
+        non_finite, outside, beyond, speed2 = _screen(
+            state.pressure, state.position, state.velocity, state.kind, *self._screen_boxes,
+            self.tank_bounds is not None, flags)
+        if non_finite:
+            self.check_non_finite(state, step, time, np.flatnonzero(flags & NON_FINITE))
+        crossed_ids, crossed_positions = state.ids[:0], state.position[:0]
+        if beyond:  # those the step keeps first, then those it removes
+            crossed = np.flatnonzero(flags & BEYOND_WALLS)
+            crossed = crossed[np.argsort((flags[crossed] & OUTSIDE_DOMAIN) != 0, kind="stable")]
+            crossed_ids, crossed_positions = state.ids[crossed], state.position[crossed]
+        return StepScreen(flags, int(non_finite), int(outside), int(beyond),
+                          float(np.sqrt(speed2)), crossed_ids, crossed_positions)
+
     def check_non_finite(self, state: ParticleState, step: int, time: float,
-                         bad: np.ndarray | None = None, what: str = "pressure, position or "
+                         bad: np.ndarray, what: str = "pressure, position or "
                          "velocity") -> None:
-        """NaN or inf in pressure, position or velocity (``bad``: indices found elsewhere)."""
-        if bad is None:
-            mask = _non_finite(state.pressure, state.position, state.velocity)
-            if not mask.any():
-                return
-            bad = np.flatnonzero(mask)
+        """Raises for the NaN or inf at the particles ``bad`` (indices) of ``state``."""
         bad = bad[np.argsort(state.ids[bad], kind="stable")]  # by id, whatever the order
         ids = state.ids[bad][:5].tolist()
         pos = _vec(state.position[bad[0]])
@@ -190,17 +251,18 @@ class HealthMonitor:
 
     def check_step(self, state: ParticleState, step: int, time: float, converged: bool,
                    iterations: int, residual: float, lost: int,
-                   removed_ids: np.ndarray, removed_positions: np.ndarray) -> None:
-        """After a step: speed, PPE convergence, fluid loss, wall crossings."""
-        self._check_speed(state, step, time)
+                   removed_ids: np.ndarray, removed_positions: np.ndarray,
+                   screen: StepScreen) -> None:
+        """After a step whose particles outside the domain are removed: speed, PPE
+        convergence, fluid loss, wall crossings (``screen``: the step's :meth:`screen`)."""
+        self._check_speed(state, step, time, screen)
         self._check_ppe(step, time, converged, iterations, residual)
         self._check_lost(step, time, lost, removed_ids, removed_positions)
-        self._check_walls(state, step, time, removed_ids, removed_positions)
+        self._check_walls(step, time, screen)
 
-    def _check_speed(self, state: ParticleState, step: int, time: float) -> None:
-        if self.max_speed is None:
-            return
-        if not max_speed(state.velocity, state.kind, FLUID) > self.max_speed:  # the fast path
+    def _check_speed(self, state: ParticleState, step: int, time: float,
+                     screen: StepScreen) -> None:
+        if self.max_speed is None or not screen.fluid_speed_max > self.max_speed:
             return
         speed = _speeds(state)
         fast = speed > self.max_speed
@@ -261,18 +323,19 @@ class HealthMonitor:
                 f"{_when(step, time)}: {removed_ids.size} fluid particles left the domain "
                 f"{box} (ids {ids}, first at {pos})", False, ids, pos, float(fraction)))
 
-    def _check_walls(self, state: ParticleState, step: int, time: float,
-                     removed_ids: np.ndarray, removed_positions: np.ndarray) -> None:
+    def _check_walls(self, step: int, time: float, screen: StepScreen) -> None:
         """Wall crossings among the particles in the state and those just removed (a particle
-        that went through a wall and left the domain in the same step still counts)."""
-        mask = self.beyond_walls(state)
-        self.crossed_now = int(np.count_nonzero(mask))
-        ids = [int(i) for i in state.ids[mask]]
-        positions = state.position[mask]
-        if removed_ids.size and self.tank_bounds is not None:
-            gone = self._outside_walls(removed_positions)
-            ids += [int(i) for i in removed_ids[gone]]
-            positions = np.concatenate([positions, removed_positions[gone]])
+        that went through a wall and left the domain in the same step still counts).
+
+        A fluid particle is beyond the walls when it is below the walls' top and beyond
+        the centre line of the tank's first wall layer. Water passing over the top of a
+        wall is not inside a wall; once it falls outside the tank it would count, so a
+        case in which water overtops the walls ends its domain within the walls'
+        thickness (the dam-break cases do), which removes it as lost while it is still
+        above them.
+        """
+        self.crossed_now = screen.crossed_kept
+        ids = [int(i) for i in screen.crossed_ids]
         new = [i for i in ids if i not in self.crossed_ids]
         if not new:
             return
@@ -284,30 +347,8 @@ class HealthMonitor:
                 "wall_crossing", step, time,
                 f"{_when(step, time)}: {len(new)} fluid particles passed the centre line of "
                 f"the tank's first wall layer (ids {new[:5]}, first at "
-                f"{_vec(positions[k])})", False, new[:5], _vec(positions[k])))
-
-    def _outside_walls(self, position: np.ndarray, kind: np.ndarray | None = None) -> np.ndarray:
-        """Mask of the (fluid, when ``kind`` is given) positions below the walls' top and beyond
-        the first wall layers' centre lines (requires a tank)."""
-        assert self.tank_bounds is not None
-        lower, upper = self.tank_bounds
-        if kind is None:
-            kind = np.full(position.shape[0], FLUID, dtype=np.int8)
-        return fluid_outside_box(position, kind, np.asarray(lower, dtype=float),
-                                 np.asarray(upper, dtype=float), True)
-
-    def beyond_walls(self, state: ParticleState) -> np.ndarray:
-        """Mask of fluid particles below the walls' top and beyond the centre line of the
-        tank's first wall layer.
-
-        Water passing over the top of a wall is not inside a wall; once it falls outside
-        the tank it would count, so a case in which water overtops the walls ends its
-        domain within the walls' thickness (the dam-break cases do), which removes it as
-        lost while it is still above them.
-        """
-        if self.tank_bounds is None:
-            return np.zeros(state.n, dtype=bool)
-        return self._outside_walls(state.position, state.kind)
+                f"{_vec(screen.crossed_positions[k])})", False, new[:5],
+                _vec(screen.crossed_positions[k])))
 
     def report(self) -> dict[str, Any]:
         """Summary entries: the event list, suppressed counts and wall crossings."""
@@ -329,18 +370,57 @@ def _speeds(state: ParticleState) -> np.ndarray:
 
 
 @njit(cache=True, parallel=PARALLEL)
-def _non_finite(pressure, position, velocity):  # noqa: ANN001, ANN202
-    """Mask of the particles with a NaN or inf in pressure, position or velocity.
+def _screen(pressure, position, velocity, kind, lower, upper, wall_lower, wall_upper,  # noqa: ANN001, ANN201
+            walls, flags):
+    """One pass over the particles after a step: sets ``flags`` (:data:`NON_FINITE`,
+    :data:`OUTSIDE_DOMAIN`, :data:`BEYOND_WALLS`) and returns how many particles carry
+    each, and the largest squared speed of the fluid particles inside the domain.
 
-    x - x is 0 for a finite x and NaN for NaN or inf (this kernel is compiled without
-    fastmath, so it is not simplified away); a sum of them is non-zero exactly when one
-    of them is. No jumps, so the loop runs in SIMD lanes: 70 -> 52 us at 20k particles.
+    * non-finite: x - x is 0 for a finite x and NaN for NaN or inf (this kernel is
+      compiled without fastmath, so it is not simplified away); a sum of them is
+      non-zero exactly when one of them is;
+    * outside the domain: a fluid particle outside the box [lower, upper]; a
+      non-finite coordinate counts as outside;
+    * beyond the walls (only when ``walls``): a fluid particle below the walls' top
+      ``wall_upper[-1]`` and outside the box [wall_lower, wall_upper] open at the top.
+
+    Parallel over fixed blocks of :data:`_SCREEN_BLOCK` particles (the counts and the
+    maximum do not depend on the thread count). The loop has no jumps, but its mix of
+    reductions does not run in SIMD lanes: about 7 ns a particle on one thread.
     """
-    n = position.shape[0]
-    out = np.zeros(n, dtype=np.bool_)
-    for i in prange(n):
-        px, py, pz = row_components(position, i)
-        vx, vy, vz = row_components(velocity, i)
-        s = (pressure[i] - pressure[i]) + (px - px) + (py - py) + (pz - pz)
-        out[i] = s + (vx - vx) + (vy - vy) + (vz - vz) != 0.0
-    return out
+    n, d = position.shape
+    last = d - 1
+    nblocks = (n + _SCREEN_BLOCK - 1) // _SCREEN_BLOCK
+    counts = np.zeros((nblocks, 3), dtype=np.int64)
+    block_top = np.zeros(nblocks)
+    for b in prange(nblocks):
+        non_finite = outside = beyond = 0
+        top = 0.0
+        for i in range(b * _SCREEN_BLOCK, min(n, (b + 1) * _SCREEN_BLOCK)):
+            x, y, _ = row_components(position, i)
+            vx, vy, vz = row_components(velocity, i)
+            z = position[i, last]
+            s = (pressure[i] - pressure[i]) + (x - x) + (y - y) + (vx - vx) + (vy - vy)
+            bad = s + (vz - vz) + (z - z) != 0.0
+            fluid = kind[i] == FLUID
+            inside = ((z >= lower[last]) & (z <= upper[last]) & (x >= lower[0])
+                      & (x <= upper[0]))
+            in_tank = (z >= wall_lower[last]) & (x >= wall_lower[0]) & (x <= wall_upper[0])
+            if d > 2:
+                inside &= (y >= lower[1]) & (y <= upper[1])
+                in_tank &= (y >= wall_lower[1]) & (y <= wall_upper[1])
+            out = fluid & (not inside)
+            crossed = walls & fluid & (not in_tank) & (z < wall_upper[last])
+            flags[i] = np.uint8(bad) | (np.uint8(out) << 1) | (np.uint8(crossed) << 2)
+            non_finite += bad
+            outside += out
+            beyond += crossed
+            speed2 = vx * vx + vy * vy + vz * vz
+            speed2 = speed2 if fluid & (not out) else 0.0
+            top = speed2 if speed2 > top else top
+        counts[b, 0], counts[b, 1], counts[b, 2] = non_finite, outside, beyond
+        block_top[b] = top
+    top = 0.0
+    for b in range(nblocks):
+        top = max(top, block_top[b])
+    return counts[:, 0].sum(), counts[:, 1].sum(), counts[:, 2].sum(), top

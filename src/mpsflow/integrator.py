@@ -32,7 +32,7 @@ from . import operators
 from .compiled import PARALLEL
 from .kernels import QUADRATIC_SUPPORT, quadratic_alpha
 from .neighbors import NeighborList, filter_pairs_multi
-from .particles import DUMMY, FLUID, ParticleState, fluid_outside_box
+from .particles import DUMMY, FLUID, ParticleState
 from .pressure import SOURCE_TERMS, PPESolver, SourceContext, assemble_ppe
 
 DENSITY_MODELS: tuple[str, ...] = ("summation", "constant", "pnd")
@@ -337,20 +337,3 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
                     system.inner, int(np.count_nonzero(surface)), system.isolated,
                     collisions, rebuilt)
 
-
-def outside_fluid(state: ParticleState, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """Mask of the fluid particles outside the box [lower, upper] or with non-finite position."""
-    return fluid_outside_box(state.position, state.kind, np.asarray(lower, dtype=float),
-                             np.asarray(upper, dtype=float), False)
-
-
-def remove_outside(state: ParticleState, lower: np.ndarray, upper: np.ndarray) -> int:
-    """Remove fluid particles outside the box [lower, upper] or with non-finite position.
-
-    Returns how many were removed.
-    """
-    lost = outside_fluid(state, lower, upper)
-    count = int(lost.sum())
-    if count:
-        state.keep(~lost)
-    return count

@@ -80,31 +80,6 @@ def max_speed(velocity, kind, only_kind):  # noqa: ANN001, ANN201
     return np.sqrt(top)
 
 
-@njit(cache=True, parallel=PARALLEL)
-def fluid_outside_box(position, kind, lower, upper, open_top):  # noqa: ANN001, ANN201
-    """Mask of the fluid particles outside the box [lower, upper] (one compiled pass).
-
-    A non-finite coordinate counts as outside. With ``open_top`` the last coordinate
-    has no upper bound and only particles below ``upper[-1]`` are reported (a particle
-    beyond a side wall but above the walls' top is not inside a wall). The tests are
-    combined with ``&`` and ``|`` (no jumps; 56-66 -> 48 us at 20k particles).
-    """
-    n, d = position.shape
-    last = d - 1
-    out = np.zeros(n, dtype=np.bool_)
-    for i in prange(n):
-        x, y, _ = row_components(position, i)
-        top = position[i, last]
-        inside = (top >= lower[last]) & ((top <= upper[last]) | open_top)
-        if d > 1:
-            inside &= (x >= lower[0]) & (x <= upper[0])
-        if d > 2:
-            inside &= (y >= lower[1]) & (y <= upper[1])
-        below = (not open_top) | (top < upper[last])
-        out[i] = (kind[i] == FLUID) & (not inside) & below
-    return out
-
-
 @dataclass
 class ParticleState:
     """Positions, velocities, pressures and per-step diagnostics of all particles.

@@ -33,7 +33,7 @@ from . import __version__, geometry
 from . import checkpoint as _checkpoint
 from .config import CaseConfig, ConfigError, apply_overrides, load_toml, to_dict, validate_config
 from .health import DT_MIN_FRACTION, HealthMonitor, SimulationError
-from .integrator import PHASES, PhaseTimer, Scheme, StepInfo, advance, make_solver, outside_fluid
+from .integrator import PHASES, PhaseTimer, Scheme, StepInfo, advance, make_solver
 from .memory import keep_freed_memory
 from .neighbors import NeighborList, NonFinitePositionError
 from .particles import ALL_KINDS, DUMMY, FLUID, WALL, ParticleState, max_speed
@@ -387,18 +387,19 @@ class Simulation:
                                     "position given)")
             raise
         # before removing particles outside the domain, which would take NaN positions too
-        health.check_non_finite(self.state, self.step_count + 1, self.time + dt)
-        removed = outside_fluid(self.state, self.domain_lower, self.domain_upper)
-        removed_ids = self.state.ids[removed]
-        removed_pos = self.state.position[removed]
-        if removed_ids.size:
+        screen = health.screen(self.state, self.step_count + 1, self.time + dt)
+        removed_ids, removed_pos = self.state.ids[:0], self.state.position[:0]
+        if screen.outside:
+            removed = screen.outside_mask()
+            removed_ids, removed_pos = self.state.ids[removed], self.state.position[removed]
             self.state.keep(~removed)
             self.lost += int(removed_ids.size)
         self.time += dt
         self.step_count += 1
         self._stats.add(info, self.state.n)
         health.check_step(self.state, self.step_count, self.time, info.converged,
-                          info.iterations, info.residual, self.lost, removed_ids, removed_pos)
+                          info.iterations, info.residual, self.lost, removed_ids, removed_pos,
+                          screen)
         return info
 
     def run(self, end_time: float | None = None, out_dir: str | Path | None = None,
