@@ -208,6 +208,34 @@ def test_checkpoint_file_round_trip(tmp_path: Path) -> None:
     assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
 
 
+def test_checkpoint_formats_read_and_refused(tmp_path: Path) -> None:
+    sim = cases.hydrostatic(spacing=0.02, end_time=0.002)
+    sim.run()
+    data = sim.checkpoint_arrays()
+    assert any(k.startswith("solver.") for k in data)
+
+    def saved(name: str, changed: dict, dropped: tuple[str, ...] = ()) -> Path:
+        entries = {k: v for k, v in {**data, **changed}.items()
+                   if not k.startswith(dropped)}
+        write_checkpoint(tmp_path / name, entries)
+        return tmp_path / name
+
+    # format 1 (before the hierarchy was stored) still reads; without solver entries the
+    # hierarchy is built on the next solve
+    old = Simulation.from_checkpoint(saved("v1.npz", {"format": np.array(
+        "mpsflow-checkpoint-1")}, ("solver.",)))
+    old.step()
+    assert old.step_count == sim.step_count + 1
+    with pytest.raises(ConfigError, match="format 'mpsflow-checkpoint-9' is not one this "
+                       "mpsflow reads .*written by another mpsflow version"):
+        Simulation.from_checkpoint(saved("v9.npz", {"format": np.array("mpsflow-checkpoint-9")}))
+    with pytest.raises(ConfigError, match="not an mpsflow checkpoint"):
+        Simulation.from_checkpoint(saved("other.npz", {"format": np.array("something")}))
+    with pytest.raises(ConfigError, match="incomplete or damaged, cannot restore it "
+                       r"\(KeyError: 'nlist.reference'\)"):
+        Simulation.from_checkpoint(saved("cut.npz", {}, ("nlist.reference",)))
+
+
 def test_same_configuration_gives_the_same_results() -> None:
     # default (multi-threaded) numba: every parallel loop writes per particle, no reductions
     first = cases.dam_break(spacing=0.02, end_time=0.02)

@@ -47,8 +47,15 @@ from .particles import ParticleState
 if TYPE_CHECKING:
     from .simulation import Simulation
 
-#: Format tag stored in every checkpoint.
-FORMAT: str = "mpsflow-checkpoint-1"
+#: Format tag stored in every checkpoint. Format 2 stores the PPE solver's AMG hierarchy
+#: under ``solver.*``; an mpsflow that reads only format 1 stops on the tag with a one-line
+#: error instead of failing on the missing matrix.
+FORMAT: str = "mpsflow-checkpoint-2"
+#: The formats this version reads: its own, and format 1, whose ``solver.*`` entries are
+#: the matrix the hierarchy was built from (the hierarchy is rebuilt from it).
+READABLE_FORMATS: tuple[str, ...] = (FORMAT, "mpsflow-checkpoint-1")
+#: The prefix of every format tag.
+_FORMAT_PREFIX: str = "mpsflow-checkpoint-"
 #: File name of the checkpoint in a results folder.
 CHECKPOINT_NAME: str = "checkpoint.npz"
 
@@ -115,10 +122,16 @@ def checkpoint_config(data: Mapping[str, np.ndarray]) -> dict[str, Any]:
 
 
 def check_format(data: Mapping[str, np.ndarray]) -> None:
-    """Raise ValueError unless ``data`` is a checkpoint of this format."""
+    """Raise ValueError unless ``data`` is a checkpoint of a format this version reads
+    (:data:`READABLE_FORMATS`); the message tells a newer format from something else."""
     tag = str(data["format"]) if "format" in data else None
-    if tag != FORMAT:
-        raise ValueError(f"not an mpsflow checkpoint (format {tag!r}, expected {FORMAT!r})")
+    if tag in READABLE_FORMATS:
+        return
+    readable = ", ".join(repr(f) for f in READABLE_FORMATS)
+    if tag is not None and tag.startswith(_FORMAT_PREFIX):
+        raise ValueError(f"checkpoint format {tag!r} is not one this mpsflow reads "
+                         f"({readable}); it was written by another mpsflow version")
+    raise ValueError(f"not an mpsflow checkpoint (format {tag!r}, expected {readable})")
 
 
 def restore(sim: Simulation, data: Mapping[str, np.ndarray]) -> None:

@@ -271,7 +271,11 @@ class Simulation:
                 f"{changed}: differs from the checkpoint's configuration; only time.end_time, "
                 "output.* and health.* may change when resuming")
         sim = cls(resolved)
-        _checkpoint.restore(sim, data)
+        try:
+            _checkpoint.restore(sim, data)
+        except (KeyError, ValueError) as exc:
+            raise ConfigError(f"checkpoint {str(path)!r}: incomplete or damaged, cannot "
+                              f"restore it ({type(exc).__name__}: {exc})") from None
         sim.resume_writer_state = {k: v for k, v in data.items() if k.startswith("writer.")}
         return sim
 
