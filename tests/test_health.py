@@ -255,7 +255,7 @@ def test_compiled_screens_match_numpy(seed):
 
     rng = np.random.default_rng(seed)
     for _ in range(40):
-        # sizes beyond one block of max_speed's parallel pass (1024 particles) too
+        # sizes beyond one block of _screen's parallel pass (1024 particles) too
         n = int(rng.integers(1, 300) if rng.uniform() < 0.8 else rng.integers(1000, 5000))
         d = int(rng.integers(2, 4))
         pos, vel, p = rng.uniform(-0.2, 1.2, (n, d)), rng.normal(size=(n, d)), rng.normal(size=n)

@@ -14,9 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit, prange
-
-from .compiled import PARALLEL
+from numba import njit
 
 FLUID: int = 0
 WALL: int = 1
@@ -26,9 +24,6 @@ KIND_NAMES: dict[int, str] = {FLUID: "fluid", WALL: "wall", DUMMY: "dummy"}
 
 #: ``max_speed``'s ``only_kind`` for every particle kind.
 ALL_KINDS: int = -1
-
-#: Particles per block of :func:`max_speed`'s parallel pass.
-_SPEED_BLOCK: int = 1024
 
 
 @njit(cache=True, inline="always")
@@ -47,37 +42,24 @@ def row_components(field, i):  # noqa: ANN001, ANN201
     return x, y, z
 
 
-@njit(cache=True, parallel=PARALLEL)
+@njit(cache=True)
 def max_speed(velocity, kind, only_kind):  # noqa: ANN001, ANN201
     """Largest |u_i| over the particles of kind ``only_kind`` (:data:`ALL_KINDS`: all), in
-    one compiled pass parallel over fixed blocks; NaN if one of those velocities is NaN,
-    0 if there are none.
+    one compiled pass; NaN if one of those velocities is NaN, 0 if there are none.
 
-    Each block's loop has no jumps (the kind test and the NaN flag are selects), so it
-    runs in SIMD lanes: 38 -> 21 us at 20k particles against a loop over the dimension
-    with an early exit on NaN.
+    The loop has no jumps (the kind test and the NaN flag are selects), so it runs in
+    SIMD lanes: 12 us at 20k particles. Serial: a pass parallel over blocks took as long
+    on two threads (13 us) and about a second longer to compile.
     """
-    n = velocity.shape[0]
-    nblocks = (n + _SPEED_BLOCK - 1) // _SPEED_BLOCK
-    block_max = np.zeros(nblocks)
-    block_nan = np.zeros(nblocks, dtype=np.uint8)
-    for b in prange(nblocks):
-        top = 0.0
-        nan = False
-        for i in range(b * _SPEED_BLOCK, min(n, (b + 1) * _SPEED_BLOCK)):
-            vx, vy, vz = row_components(velocity, i)
-            s = vx * vx + vy * vy + vz * vz
-            s = s if (only_kind == ALL_KINDS) | (kind[i] == only_kind) else 0.0
-            nan |= s != s
-            top = s if s > top else top
-        block_max[b] = top
-        block_nan[b] = nan
     top = 0.0
-    for b in range(nblocks):
-        if block_nan[b]:
-            return np.nan
-        top = max(top, block_max[b])
-    return np.sqrt(top)
+    nan = False
+    for i in range(velocity.shape[0]):
+        vx, vy, vz = row_components(velocity, i)
+        s = vx * vx + vy * vy + vz * vz
+        s = s if (only_kind == ALL_KINDS) | (kind[i] == only_kind) else 0.0
+        nan |= s != s
+        top = s if s > top else top
+    return np.nan if nan else np.sqrt(top)
 
 
 @dataclass
