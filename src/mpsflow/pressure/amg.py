@@ -226,14 +226,14 @@ def _spmv_rows(ptr, idx, val, row0, x, b, out, mode, lo, hi):  # noqa: ANN001, A
         if mode == _SET:
             out[i] = s
         elif mode == _ADD:
-            out[i] += s
+            out[i] = b[i] + s
         else:
             out[i] = b[i] - s
 
 
 @numba.njit(parallel=PARALLEL, cache=True, fastmath=FASTMATH)
 def _spmv(ptr, idx, val, row0, x, b, out, mode):  # noqa: ANN001, ANN202
-    """out = M x, out += M x or out = b - M x (``mode``) for the stacked CSR matrix M
+    """out = M x, out = b + M x or out = b - M x (``mode``) for the stacked CSR matrix M
     whose row pointers start at ptr[row0]; rows shared out in blocks of ``BLOCK``."""
     n = out.shape[0]
     for blk in prange((n + BLOCK - 1) // BLOCK):
@@ -298,28 +298,31 @@ def _fine_arrays(ptr, idx, val):  # noqa: ANN001, ANN202
 
 @numba.njit(cache=True, inline="always", fastmath=FASTMATH)
 def _backward_block(ptr, idx, val, row0, inv_diag, b, x, x_old, lo, hi):  # noqa: ANN001, ANN202
-    """The block lo..hi-1 of :func:`_backward_sweep` (the row sum in SIMD lanes)."""
+    """The block lo..hi-1 of :func:`_backward_sweep` (the row sum in SIMD lanes): writes
+    rows lo..hi-1 of x, reading x for the rows of the block it has written (i < j < hi)
+    and ``x_old`` for every other row."""
     for i in range(hi - 1, lo - 1, -1):
         s = 0.0
         for k in range(ptr[row0 + i], ptr[row0 + i + 1]):
             j = idx[k]
-            s += val[k] * (x[j] if lo <= j < hi else x_old[j])
-        x[i] += (b[i] - s) * inv_diag[i]
+            s += val[k] * (x[j] if i < j < hi else x_old[j])
+        x[i] = x_old[i] + (b[i] - s) * inv_diag[i]
 
 
 @numba.njit(parallel=PARALLEL, cache=True, fastmath=FASTMATH)
 def _backward_sweep(ptr, idx, val, row0, inv_diag, b, x, x_old):  # noqa: ANN001, ANN202
-    """One backward hybrid Gauss-Seidel sweep on A x = b: Gauss-Seidel inside fixed row
-    blocks, last row first, and Jacobi across them, reading ``x_old``, a copy of x from
-    before the sweep (the adjoint of :func:`_forward_sweep_from_zero`'s sweep).
+    """One backward hybrid Gauss-Seidel sweep on A x = b from the iterate ``x_old``, written
+    into x: Gauss-Seidel inside fixed row blocks, last row first, and Jacobi across them
+    (the adjoint of :func:`_forward_sweep_from_zero`'s sweep).
 
-    Row i's update is x_i += (b_i - sum_j a_ij x_j) / a_ii over its whole row, each x_j
-    chosen without a jump (x inside the block, x_old outside): in a flowing state the
-    block's edge falls at unpredictable places in a row (measured: 0.63 -> 0.41 ms).
+    Row i's update is x_i = x_old_i + (b_i - sum_j a_ij x_j) / a_ii over its whole row,
+    each x_j chosen without a jump (the new value for the rows of the block already
+    swept, x_old for the others): in a flowing state the block's edge falls at
+    unpredictable places in a row (measured: 0.63 -> 0.41 ms). The V-cycle's
+    interpolation writes the iterate into ``x_old`` directly, so the sweep needs no copy
+    of it (one parallel loop, and one pass over x, fewer).
     """
     n = b.shape[0]
-    for i in prange(n):
-        x_old[i] = x[i]
     for blk in prange((n + BLOCK - 1) // BLOCK):
         _backward_block(ptr, idx, val, row0, inv_diag, b, x, x_old, blk * BLOCK,
                         min(n, (blk + 1) * BLOCK))
@@ -390,9 +393,8 @@ def _coarse_cycle(a_ptr, a_idx, a_val, a_row, a_inv_diag, a_lower_end, p_ptr, p_
         oc, nc = offset[lev + 1], sizes[lev + 1]
         row0, d0 = a_row[lev - 1], o - base
         b, x = bs[o:o + n], xs[o:o + n]
-        _spmv_rows(p_ptr, p_idx, p_val, p_row[lev], xs[oc:oc + nc], x, x, _ADD, 0, n)
-        for i in range(n):
-            scratch[i] = x[i]
+        # the interpolated iterate x + P x_c goes to scratch, the sweep's x_old
+        _spmv_rows(p_ptr, p_idx, p_val, p_row[lev], xs[oc:oc + nc], x, scratch, _ADD, 0, n)
         for lo in range(0, n, BLOCK):
             _backward_block(a_ptr, a_idx, a_val, row0, a_inv_diag[d0:d0 + n], b, x, scratch,
                             lo, min(n, lo + BLOCK))
@@ -476,7 +478,9 @@ def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
         o, n, oc, nc = offset[lev], sizes[lev], offset[lev + 1], sizes[lev + 1]
         ptr, idx, val, row0, inv_diag, _ = _level(h, fine, lev)
         b, x = (rhs, out) if lev == 0 else (bs[o:o + n], xs[o:o + n])
-        _spmv(h.p_ptr, h.p_idx, h.p_val, int(h.p_row[lev]), xs[oc:oc + nc], x, x, _ADD)
+        # the interpolated iterate x + P x_c goes to scratch, the sweep's x_old
+        _spmv(h.p_ptr, h.p_idx, h.p_val, int(h.p_row[lev]), xs[oc:oc + nc], x, scratch[:n],
+              _ADD)
         _backward_sweep(ptr, idx, val, row0, inv_diag, b, x, scratch[:n])
 
 
