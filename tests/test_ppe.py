@@ -42,6 +42,7 @@ from mpsflow.pressure.amg import (
     build_hierarchy,
 )
 from mpsflow.pressure.coarsening import INTERPOLATION
+from mpsflow.pressure.ichol import IncompleteCholesky
 from mpsflow.pressure.sources import register_source
 
 H = 1.3 * L0
@@ -342,8 +343,8 @@ def lattice_ppe(make_lattice):
     return system, x_exact
 
 
-CASES = [("cg", "jacobi"), ("cg", "amg"), ("cg", "none"), ("bicgstab", "jacobi"),
-         ("bicgstab", "amg"), ("direct", "none")]
+CASES = [("cg", "jacobi"), ("cg", "ic"), ("cg", "amg"), ("cg", "none"), ("bicgstab", "jacobi"),
+         ("bicgstab", "ic"), ("bicgstab", "amg"), ("direct", "none")]
 
 
 @pytest.mark.parametrize("method, preconditioner", CASES)
@@ -374,6 +375,71 @@ def test_amg_needs_fewer_iterations_than_jacobi(lattice_ppe):
     jac = solve_ppe(system.matrix, b, method="cg", preconditioner="jacobi", rtol=1e-10)
     amg = solve_ppe(system.matrix, b, method="cg", preconditioner="amg", rtol=1e-10)
     assert amg.iterations < 0.5 * jac.iterations
+
+
+def test_incomplete_cholesky_needs_fewer_iterations_than_jacobi(lattice_ppe):
+    # IC(0) clusters the spectrum far better than the diagonal; on the 30 x 30 lattice
+    # Jacobi-CG takes 3-4x IC-CG's iterations, multigrid fewer still.
+    system, x_exact = lattice_ppe
+    b = system.matrix @ x_exact
+    its = {pc: solve_ppe(system.matrix, b, preconditioner=pc, rtol=1e-10).iterations
+           for pc in ("jacobi", "ic", "amg")}
+    assert its["amg"] < its["ic"] < 0.5 * its["jacobi"]
+
+
+def _random_m_matrix(n: int, density: float, shift: float, seed: int) -> sp.csr_matrix:
+    """A random symmetric M-matrix: non-positive off-diagonals, diagonal = the row's
+    absolute off-diagonal sum plus ``shift`` > 0 (strictly diagonally dominant)."""
+    rng = np.random.default_rng(seed)
+    off = sp.random(n, n, density=density, random_state=rng, format="csr")
+    off = -sp.triu(off, 1)
+    off = (off + off.T).tocsr()
+    diagonal = -np.asarray(off.sum(axis=1)).ravel() + shift
+    matrix = (off + sp.diags(diagonal)).tocsr()
+    matrix.sort_indices()
+    return matrix
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 80), st.floats(0.0, 0.3), st.floats(1e-3, 2.0), st.integers(0, 2**32 - 1))
+def test_incomplete_cholesky_reproduces_the_matrix_on_its_pattern(n, density, shift, seed):
+    # IC(0) (ichol module docstring): L is lower triangular with the pattern of tril(A)
+    # and a positive diagonal, and (L L^T)_ij = a_ij wherever tril(A) has an entry; for
+    # an M-matrix no pivot needs replacing.
+    matrix = _random_m_matrix(n, density, shift, seed)
+    factor = IncompleteCholesky.of(matrix.indptr, matrix.indices, matrix.data)
+    assert factor.replaced_pivots == 0
+    lower = sp.csr_matrix((factor.data, factor.indices, factor.indptr), shape=matrix.shape)
+    pattern = sp.tril(matrix).tocsr()
+    assert (abs(lower) != 0).sum() <= pattern.nnz
+    assert sp.triu(lower, 1).nnz == 0 and np.all(lower.diagonal() > 0.0)
+    mask = pattern.copy()
+    mask.data[:] = 1.0
+    error = abs((lower @ lower.T - matrix).multiply(mask)).max()
+    assert error <= 1e-12 * abs(matrix).max()
+    # the preconditioner is (L L^T)^-1
+    r = np.random.default_rng(seed).normal(size=n)
+    np.testing.assert_allclose(lower @ (lower.T @ factor.solve(r)), r, rtol=1e-9, atol=1e-9)
+
+
+def test_incomplete_cholesky_is_exact_without_fill_and_replaces_bad_pivots():
+    # A tridiagonal matrix has no fill: IC(0) is its Cholesky factor, and ICCG converges
+    # in one iteration.
+    n = 40
+    matrix = sp.diags([-np.ones(n - 1), 2.2 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1],
+                      format="csr")
+    factor = IncompleteCholesky.of(matrix.indptr, matrix.indices, matrix.data)
+    exact = np.linalg.cholesky(matrix.toarray())
+    lower = sp.csr_matrix((factor.data, factor.indices, factor.indptr), shape=matrix.shape)
+    np.testing.assert_allclose(lower.toarray(), exact, atol=1e-14)
+    b = np.arange(1.0, n + 1.0)
+    result = solve_ppe(matrix, b, preconditioner="ic", rtol=1e-12)
+    assert result.converged and result.iterations == 1
+    # not an M-matrix: the second pivot, 1 - 2^2, is negative and is replaced by a_22
+    bad = sp.csr_matrix(np.array([[1.0, 2.0], [2.0, 1.0]]))
+    factor = IncompleteCholesky.of(bad.indptr, bad.indices, bad.data)
+    assert factor.replaced_pivots == 1
+    np.testing.assert_allclose(factor.data, [1.0, 2.0, 1.0])
 
 
 @pytest.mark.parametrize("grid", [10, 50])  # one smoother block / many blocks
@@ -531,7 +597,7 @@ def test_solver_zero_rhs_and_bad_names(lattice_ppe):
     result = solve_ppe(system.matrix, np.zeros(m))
     assert result.iterations == 0 and result.converged and np.all(result.x == 0.0)
     assert set(SOLVERS) == {"cg", "bicgstab", "direct"}
-    assert set(PRECONDITIONERS) == {"jacobi", "amg", "none"}
+    assert set(PRECONDITIONERS) == {"jacobi", "ic", "amg", "none"}
     with pytest.raises(ValueError):
         solve_ppe(system.matrix, np.ones(m), method="gmres")
     with pytest.raises(ValueError):

@@ -173,8 +173,9 @@ class Solver(_Model):
     """Linear solver of the PPE."""
 
     method: Literal["cg", "bicgstab", "direct"] = Field("cg", description="Krylov method")
-    preconditioner: Literal["jacobi", "amg", "none"] = Field(
-        "amg", description="M^-1: Ruge-Stueben AMG (hierarchy reused across steps), Jacobi, none")
+    preconditioner: Literal["jacobi", "ic", "amg", "none"] = Field(
+        "amg", description="M^-1: Ruge-Stueben AMG (hierarchy reused across steps), Jacobi, "
+        "incomplete Cholesky IC(0) (ICCG), none")
     rtol: float = Field(1e-8, gt=0, lt=1, description="relative residual tolerance")
     max_iterations: int = Field(2000, gt=0, description="iteration limit")
 

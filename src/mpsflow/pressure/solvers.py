@@ -2,7 +2,9 @@
 
 The PPE matrix is an SPD M-matrix, so conjugate gradients is the default;
 BiCGSTAB and a sparse direct solve are offered for comparison. Preconditioners:
-none, Jacobi (diagonal), and classical (Ruge-Stueben) algebraic multigrid from
+none, Jacobi (diagonal), incomplete Cholesky without fill (IC(0), the ICCG of the
+original MPS codes; :mod:`mpsflow.pressure.ichol`), and classical (Ruge-Stueben)
+algebraic multigrid from
 pyamg, the multigrid made for M-matrices, whose iteration count stays nearly
 flat as the particle number grows. The hierarchy is pyamg's, built by compiled
 kernels (:mod:`mpsflow.pressure.coarsening`); the V-cycle and, for CG, every matrix
@@ -38,6 +40,7 @@ import scipy.sparse.linalg as spla
 from threadpoolctl import threadpool_limits
 
 from .amg import Hierarchy, amg_cg, build_hierarchy, residual_norm, v_cycle_function
+from .ichol import IncompleteCholesky
 from .ppe import CSRArrays
 
 #: A PPE matrix: scipy's CSR matrix, or the assembly's plain arrays (:class:`CSRArrays`).
@@ -59,7 +62,7 @@ def limit_blas_threads() -> None:
     if not _blas_limited:
         threadpool_limits(1, user_api="blas")
         _blas_limited = True
-PRECONDITIONERS: tuple[str, ...] = ("jacobi", "amg", "none")
+PRECONDITIONERS: tuple[str, ...] = ("jacobi", "ic", "amg", "none")
 
 
 @dataclass
@@ -84,6 +87,11 @@ def _preconditioner(matrix: sp.csr_matrix, name: str) -> spla.LinearOperator | H
     if name == "jacobi":
         inv_diag = 1.0 / matrix.diagonal()
         return spla.LinearOperator(matrix.shape, matvec=lambda v: inv_diag * v, dtype=float)
+    if name == "ic":
+        if not matrix.has_sorted_indices:
+            matrix = matrix.sorted_indices()
+        factor = IncompleteCholesky.of(matrix.indptr, matrix.indices, matrix.data)
+        return spla.LinearOperator(matrix.shape, matvec=factor.solve, dtype=float)
     if name == "amg":
         return build_hierarchy(matrix)
     raise ValueError(f"unknown preconditioner {name!r}; allowed: {', '.join(PRECONDITIONERS)}")
