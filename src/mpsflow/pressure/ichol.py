@@ -59,7 +59,7 @@ def _factor(ptr, idx, val):  # noqa: ANN001, ANN202
     n = ptr.shape[0] - 1
     l_ptr = _lower_pattern(ptr, idx)
     nnz = l_ptr[n]
-    l_idx = np.empty(nnz, dtype=np.int64)
+    l_idx = np.empty(nnz, dtype=np.int32)
     l_val = np.empty(nnz + 1)
     l_val[nnz] = 0.0  # the slot a column absent from the current row points to
     # where column j sits in the current row i of L (nnz where the row has none): the
@@ -136,8 +136,12 @@ class IncompleteCholesky:
     def of(cls, indptr: np.ndarray, indices: np.ndarray, data: np.ndarray
            ) -> IncompleteCholesky:
         """IC(0) of the symmetric CSR matrix (columns sorted in every row)."""
+        # 32-bit column indices, as the assembly writes them (not copied then) and L keeps
+        # them: at a million particles the factor holds some 9M entries
+        if indptr.shape[0] - 1 > np.iinfo(np.int32).max:
+            raise ValueError("IC(0): more rows than 32-bit column indices can number")
         l_ptr, l_idx, l_val, replaced = _factor(np.ascontiguousarray(indptr, dtype=np.int64),
-                                                np.ascontiguousarray(indices, dtype=np.int64),
+                                                np.ascontiguousarray(indices, dtype=np.int32),
                                                 np.ascontiguousarray(data, dtype=np.float64))
         return cls(l_ptr, l_idx, l_val, int(replaced))
 
