@@ -37,7 +37,8 @@ def run_steps(**overrides) -> dict[str, np.ndarray]:
 @pytest.mark.parametrize("overrides", [
     {"solver__preconditioner": "jacobi", "numerics__sort_interval": 0},
     {},  # the defaults: AMG with hierarchy reuse, Morton sorting every 100 steps
-], ids=["old-settings", "defaults"])
+    {"solver__preconditioner": "ic"},  # ICCG: another preconditioner, the same physics
+], ids=["old-settings", "defaults", "iccg"])
 def test_dam_break_steps_match_pre_optimisation_reference(overrides) -> None:
     ref = np.load(REFERENCE)
     got = run_steps(**overrides)
