@@ -379,7 +379,7 @@ def test_amg_needs_fewer_iterations_than_jacobi(lattice_ppe):
 
 def test_incomplete_cholesky_needs_fewer_iterations_than_jacobi(lattice_ppe):
     # IC(0) clusters the spectrum far better than the diagonal; on the 30 x 30 lattice
-    # Jacobi-CG takes 3-4x IC-CG's iterations, multigrid fewer still.
+    # Jacobi-CG takes 4x IC-CG's iterations (measured 100 and 25), multigrid 8.
     system, x_exact = lattice_ppe
     b = system.matrix @ x_exact
     its = {pc: solve_ppe(system.matrix, b, preconditioner=pc, rtol=1e-10).iterations

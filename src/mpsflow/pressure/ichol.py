@@ -1,9 +1,9 @@
 """Incomplete Cholesky factorisation without fill, IC(0): the ICCG preconditioner.
 
 ICCG (conjugate gradients preconditioned by an incomplete Cholesky factor) is the
-solver of the original MPS codes and of many hand-written ones (Koshizuka & Oka
-1996; MPS-Basic). It is offered beside Jacobi and AMG so that users can compare
-against it (issue 5: "solver choice benchmarked: CG + Jacobi / IC / AMG").
+PPE solver of many MPS codes. It is offered beside Jacobi and AMG so that users can
+compare against it (issue 5: "solver choice benchmarked: CG + Jacobi / IC / AMG";
+measured in docs/performance.md, fourteenth pass).
 
 For the PPE matrix A (equations.md section 7: symmetric, non-positive
 off-diagonals, diagonally dominant, so an M-matrix) the factor L is lower
@@ -38,8 +38,8 @@ from ..compiled import FASTMATH
 
 @njit(cache=True)
 def _lower_pattern(ptr, idx):  # noqa: ANN001, ANN202
-    """Row pointers of A's lower triangle (diagonal included) and, per row, where it
-    starts in A (columns sorted, so a row's lower part is its first entries)."""
+    """Row pointers of the lower triangle of the CSR matrix (``ptr``, ``idx``), diagonal
+    included."""
     n = ptr.shape[0] - 1
     l_ptr = np.empty(n + 1, dtype=np.int64)
     l_ptr[0] = 0

@@ -2,8 +2,8 @@
 
 The PPE matrix is an SPD M-matrix, so conjugate gradients is the default;
 BiCGSTAB and a sparse direct solve are offered for comparison. Preconditioners:
-none, Jacobi (diagonal), incomplete Cholesky without fill (IC(0), the ICCG of the
-original MPS codes; :mod:`mpsflow.pressure.ichol`), and classical (Ruge-Stueben)
+none, Jacobi (diagonal), incomplete Cholesky without fill (IC(0), the ICCG that
+many MPS codes use; :mod:`mpsflow.pressure.ichol`), and classical (Ruge-Stueben)
 algebraic multigrid from
 pyamg, the multigrid made for M-matrices, whose iteration count stays nearly
 flat as the particle number grows. The hierarchy is pyamg's, built by compiled
