@@ -27,6 +27,7 @@ import json
 
 from mpsflow import bench
 from mpsflow.io import atomic_write_text
+from mpsflow.pressure import PRECONDITIONERS
 
 
 def main() -> None:
@@ -39,7 +40,7 @@ def main() -> None:
                         help="rounds: runs per size and thread count (fresh processes, "
                         "interleaved); best and median")
     parser.add_argument("--source", default="ddaf")
-    parser.add_argument("--preconditioner", default="amg", choices=["amg", "jacobi", "ic", "none"])
+    parser.add_argument("--preconditioner", default="amg", choices=PRECONDITIONERS)
     parser.add_argument("--sort-interval", type=int, default=100,
                         help="numerics.sort_interval (0: no Morton sorting)")
     parser.add_argument("--rtol", type=float, default=1e-8)
