@@ -6,7 +6,8 @@ top of the last, vertical, axis) puts its wall particles on the same lattice
 outside the inner box, so the first wall layer sits l0 from the nearest fluid
 particle. Each solid has ``wall_layers`` layers of WALL particles (in the PPE)
 and behind them ``dummy_layers`` layers of DUMMY particles (equations.md section 7).
-All builders work in 2D and 3D.
+All builders work in 2D and 3D. Invariant: a configuration always gives the same
+particles in the same order (the fluid blocks, then the tank, then the obstacles).
 """
 
 from __future__ import annotations

@@ -24,6 +24,9 @@ event kind                 trigger
 
 The monitor never writes files; :class:`~mpsflow.simulation.Simulation` keeps the
 state before each step so that a results writer can save it when a check fails.
+Invariants: the screen's flags, counts and maximum do not depend on the thread count
+(fixed blocks), and a resumed monitor (its ``state``) reports what an uninterrupted one
+would.
 """
 
 from __future__ import annotations
@@ -386,7 +389,7 @@ def _screen(pressure, position, velocity, kind, lower, upper, wall_lower, wall_u
 
     Parallel over fixed blocks of :data:`_SCREEN_BLOCK` particles (the counts and the
     maximum do not depend on the thread count). The loop has no jumps, but its mix of
-    reductions does not run in SIMD lanes: about 7 ns a particle on one thread.
+    reductions does not run in SIMD lanes.
     """
     n, d = position.shape
     last = d - 1

@@ -7,6 +7,9 @@
   the divergence formulas and the SPH Laplacian.
 
 The scalar functions are numba-compiled and inlined into the operator loops.
+Invariants: w >= 0, and w = 0 outside 0 < r < r_e; W >= 0 with unit integral over its
+support (alpha_d), W' <= 0 there and both 0 beyond 2h; no function branches on r, and
+NaN propagates.
 """
 
 from __future__ import annotations
@@ -37,8 +40,7 @@ def mps_weight(r2: float, re: float) -> float:
     """MPS weight w(r) = r_e/r - 1 for 0 < r < r_e, else 0 (section 3), of r2 = r^2.
 
     Written without a branch (the value is computed, then selected) so that the
-    pair loops do not stall on mispredicted jumps at the cut-off (measured: the
-    viscous Laplacian twice as fast); NaN propagates.
+    pair loops do not stall on mispredicted jumps at the cut-off; NaN propagates.
     """
     w = re / math.sqrt(re * re if r2 <= 0.0 else r2) - 1.0
     return 0.0 if (r2 <= 0.0 or r2 >= re * re) else w

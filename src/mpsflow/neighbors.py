@@ -14,6 +14,11 @@ The search is O(N): particles are binned into cubic cells of edge
 ``radius + skin`` by a counting sort, and the particles of a cell scan the
 candidates of the 3^d cells around it, gathered and sorted once for the cell.
 Both passes (counting, then filling the rows) are numba-parallel over cells.
+
+Invariants: every row is sorted by neighbour index and never holds i itself; j is in
+row i exactly when i is in row j; the search and every filter compute a pair's squared
+distance the same way, bit for bit (no kernel here is compiled with fastmath); and the
+lists do not depend on the thread count.
 """
 
 from __future__ import annotations
@@ -39,8 +44,7 @@ def unsigned(a: np.ndarray) -> np.ndarray:
 
     numba checks every array access through a signed index for a negative,
     wrap-around value; through an unsigned index it does not. Pair lists are
-    handed out unsigned for that reason (measured on a sparse matrix-vector
-    product: 2x faster; the operator loops of a step: 10-15 %).
+    handed out unsigned for that reason.
     """
     return a.view(np.dtype(f"u{a.dtype.itemsize}"))
 
@@ -63,8 +67,7 @@ def pair_difference(field, i, j):
     A fixed number of components, with no loop over the dimension, lets LLVM run the
     neighbour loops that call it in SIMD lanes (with :data:`mpsflow.compiled.FASTMATH`
     for their sums): the tests on d do not change inside a loop, so the compiler makes
-    one loop per dimension (measured on the 2D viscous Laplacian: 2.40 -> 1.85 ms
-    against reading a missing column as a copy times 0).
+    one loop per dimension.
     """
     d = field.shape[1]
     dx = field[j, 0] - field[i, 0]
@@ -120,8 +123,8 @@ def _bin_particles(position, lower, cell_size, shape):
 @njit(cache=True, inline="always")
 def _insertion_sort(a, lo, hi):
     """Sort a[lo:hi] in place. A cell's candidates are the concatenation of a few
-    sorted cell lists, so few elements move far; and numba's quicksort alone costs 2 s
-    of compilation (a Shell sort was measured slower on these lists)."""
+    sorted cell lists, so few elements move far; numba's quicksort would add its own
+    compilation to the cold start (and a Shell sort was slower on these lists)."""
     for p in range(lo + 1, hi):
         v = a[p]
         q = p
@@ -209,8 +212,7 @@ def _candidate_inside(cand, cand_position, q, position, i, r2max):
 
     The two tests are combined with ``&``, not ``and``: Python's ``and`` is a jump, which
     the compiler kept in the filling pass's flag loop, where a third of the candidates
-    lie inside at unpredictable places (measured on AMD Zen 3, flowing 20k dam break,
-    one thread: filling pass 16.8 -> 8.3 ms, ``find_pairs`` 20.8 -> 12.5 ms)."""
+    lie inside at unpredictable places."""
     d = position.shape[1]
     dx = cand_position[0, q] - position[i, 0]
     dy = cand_position[1, q] - position[i, 1] if d > 1 else 0.0
@@ -274,8 +276,7 @@ def _count_within(position, indptr, indices, r2max, inside):
     ``inside[p]`` gets pair p's bits (bit m: within radius m) for :func:`_fill_within`.
 
     The flags are bytes and the counters unsigned, so the loop stays in narrow integer
-    types (measured at 20k particles, one thread: 0.79 -> 0.70 ms against booleans
-    summed into signed counters)."""
+    types (not booleans summed into signed counters)."""
     n = position.shape[0]
     k = r2max.shape[0]
     counts = np.zeros((n, k), dtype=np.int64)
@@ -307,9 +308,8 @@ def _count_within(position, indptr, indices, r2max, inside):
 def _sub_pointers(counts):
     """Row pointers of each radius's list, from the row counts of :func:`_count_within`:
     sub_ptr[m] for radius m (each list's own pointers, from 0) and where each list starts
-    in the shared index buffer (``start[m]``; ``start[k]`` is the buffer's length).
-    Compiled: numpy's cumulative sums over the transposed counts, the offsets and the
-    subtractions took 0.3 ms in the step at 20k particles."""
+    in the shared index buffer (``start[m]``; ``start[k]`` is the buffer's length),
+    in one compiled call (numpy's strided cumulative sums were the slower glue)."""
     n, k = counts.shape
     sub_ptr = np.empty((k, n + 1), dtype=np.int64)
     start = np.empty(k + 1, dtype=np.int64)
@@ -340,7 +340,7 @@ def _fill_within(indptr, indices, inside, sub_ptr, start, sub_indices):
     zero = np.uint64(0)
     for i in prange(n):
         # unsigned cursors: numba checks every signed index for a negative, wrap-around
-        # value (measured at 20k particles, one thread: 0.92 -> 0.66 ms from rest)
+        # value
         q0, e0 = np.uint64(start[0] + sub_ptr[0, i]), np.uint64(start[0] + sub_ptr[0, i + 1])
         q1, e1 = ((np.uint64(start[1] + sub_ptr[1, i]), np.uint64(start[1] + sub_ptr[1, i + 1]))
                   if k > 1 else (zero, zero))

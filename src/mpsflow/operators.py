@@ -9,19 +9,22 @@ part in sums as neighbours, and only where the spec says so.
 Sign conventions follow equations.md section 1: for SPH expressions
 ``r_ij = r_i - r_j`` and ``grad_i W_ij = W'(r_ij) r_ij / r_ij``.
 
+Invariants: a parallel loop writes only its own rows and sums each row in the row's
+(sorted) neighbour order, so every result is bit-identical for any thread count; the
+SPH Laplacian's pair weight depends on r_ij alone (symmetric in i and j, which keeps
+the PPE matrix symmetric); the MPS gradient of a constant field is exactly 0
+(p_hat = min); the collision model does not depend on the particle order.
+
 **Staged rows.** The divergence and the MPS gradient, whose pair terms gather many
 neighbour values and need a square root and a division, work row by row in two
 loops: the first gathers the neighbours' values (positions, velocities, pressures)
 into short per-thread buffers, with no square root or division; the second
 evaluates the kernel on those contiguous buffers and sums. Where gathered loads are
-emulated (no fast gather instruction, as on AMD Zen 3), LLVM keeps a loop that
-both gathers that much and divides scalar, and the square roots and divisions then
-run one at a time; the contiguous loop runs them in SIMD lanes. Measured at 20k
-particles, one thread, AMD EPYC (Zen 3), from rest / flowing: divergence 1.82 /
-1.83 -> 1.44 / 1.52 ms, MPS gradient 1.71 / 1.88 -> 0.99-1.04 / 1.17 ms (with its
-staging loop's tests written with ``&`` and ``|``, not jumps). (The SPH
-density and the PND, with fewer gathers, run in SIMD lanes as one loop; staged,
-the density was slower: 0.82 -> 0.92 ms.)
+emulated (no fast gather instruction), LLVM keeps a loop that both gathers that much
+and divides scalar; the contiguous loop runs the square roots and divisions in SIMD
+lanes. The staging loops combine their tests with ``&`` and ``|`` (no jumps). The SPH
+density and the PND, with fewer gathers, run in SIMD lanes as one loop. Timings:
+``docs/performance.md``, appendix, "operators.py".
 """
 
 from __future__ import annotations
@@ -181,8 +184,7 @@ def sph_laplacian_factor(r, h, dw_scale, eta):
     is <= 0 and at r = 0 it is -0 (NaN if eta = 0, a division by zero outside numba's
     parallel kernels), so a caller either selects it (:func:`sph_laplacian_weight`) or
     keeps only positive values (the PPE assembly). With no test of its own, the pair
-    loops that call it run in SIMD lanes (measured: the PPE assembly's coefficient
-    pass at 20k particles, one thread, 3.73 ms with the tests inside, 1.35 ms without).
+    loops that call it run in SIMD lanes (tests on r inside kept them scalar).
     """
     return -2.0 * dw_scale * r * (0.375 * r / h - 0.75) / (r * r + eta * eta)
 

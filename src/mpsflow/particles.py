@@ -7,6 +7,9 @@ Every array is indexed by particle. ``position`` and ``velocity`` have shape
 * ``WALL``: fixed (u = 0), has a PPE row (its own source) and a pressure.
 * ``DUMMY``: fixed, counts in the particle number density (and so in the
   free-surface test) but in nothing else.
+
+Invariants: every array has N rows in the same particle order; ``ids`` are unique and
+survive reordering and the removal of other particles.
 """
 
 from __future__ import annotations
@@ -48,8 +51,8 @@ def max_speed(velocity, kind, only_kind):  # noqa: ANN001, ANN201
     one compiled pass; NaN if one of those velocities is NaN, 0 if there are none.
 
     The loop has no jumps (the kind test and the NaN flag are selects), so it runs in
-    SIMD lanes: 12 us at 20k particles. Serial: a pass parallel over blocks took as long
-    on two threads (13 us) and about a second longer to compile.
+    SIMD lanes. Serial: a parallel pass was no faster on two threads and compiled more
+    slowly.
     """
     top = 0.0
     nan = False

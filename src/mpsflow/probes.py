@@ -124,7 +124,8 @@ def _normal_coordinate(position, i, centre, normal):
 @njit(cache=True, inline="always")
 def _tangential(position, i, centre, normal, z, out, row):
     """Write the tangential offset t = r_i - c - z n of particle i into ``out[row]``;
-    return |t|^2 (scalar loops: array expressions here cost seconds of compilation)."""
+    return |t|^2 (scalar loops: array expressions here pull numba's shape-check helpers
+    into the compilation)."""
     t2 = 0.0
     for k in range(position.shape[1]):
         out[row, k] = position[i, k] - centre[k] - z * normal[k]

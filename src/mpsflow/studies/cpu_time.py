@@ -6,8 +6,9 @@ term runs the Hu & Kashiwagi dam break at each particle count with one numba
 thread and with all cores; each measurement is :func:`mpsflow.bench.bench_step`
 in a fresh process (compilation and the first AMG hierarchy excluded by warm-up
 steps). The time of 10 steps is the mean over ``steps`` timed steps times 10,
-so the occasional AMG rebuild and neighbour-list rebuild are included at their
-average rate. A finished measurement is kept as JSON in ``rows/`` and not
+so whatever AMG and neighbour-list rebuilds fall into the timed steps count at their
+rate (the first steps from rest have few or none: ``docs/performance.md``, "Two
+states"). A finished measurement is kept as JSON in ``rows/`` and not
 repeated when the study is run again.
 """
 
