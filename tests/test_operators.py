@@ -20,6 +20,7 @@ import math
 import numpy as np
 import pytest
 from conftest import L0, RHO0, disordered_points
+from helpers import sph_laplacian
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -63,7 +64,7 @@ def sph_grad(lat, field, rho, h_l0=1.3, form=op.GRADIENT_DIFFERENCE, kind=None):
 def sph_lap(lat, field, h_l0=1.3, kind=None):
     h, alpha, eta, _ = sph_setup(h_l0, lat.dim)
     kind = lat.kind if kind is None else kind
-    return op.sph_laplacian(
+    return sph_laplacian(
         lat.position, np.ascontiguousarray(field, dtype=float), kind, lat.indptr, lat.indices,
         h, alpha, eta, L0**lat.dim,
     )

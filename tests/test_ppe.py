@@ -16,12 +16,13 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 from conftest import L0, RHO0, disordered_points
+from helpers import apply_v_cycle, sph_laplacian
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mpsflow import operators as op
 from mpsflow.kernels import quadratic_alpha
-from mpsflow.neighbors import find_pairs, unsigned
+from mpsflow.neighbors import find_pairs
 from mpsflow.particles import DUMMY, FLUID, WALL
 from mpsflow.pressure import (
     PRECONDITIONERS,
@@ -38,12 +39,12 @@ from mpsflow.pressure.amg import (
     PRECONDITIONER_DTYPE,
     _diagonal,
     _fine_arrays,
-    apply_v_cycle,
     build_hierarchy,
 )
 from mpsflow.pressure.coarsening import INTERPOLATION
 from mpsflow.pressure.ichol import IncompleteCholesky
 from mpsflow.pressure.sources import register_source
+from mpsflow.rows import unsigned
 
 H = 1.3 * L0
 ETA = 0.1 * H
@@ -234,8 +235,8 @@ def test_matrix_applies_minus_laplacian(lattice2d, laplacian):
     p = np.zeros(lat.n)
     p[system.rows] = rng.normal(size=system.rows.shape[0])
     if laplacian == "sph":
-        lap = op.sph_laplacian(lat.position, p, kind, lat.indptr, lat.indices, H,
-                               quadratic_alpha(H, 2), ETA, L0**2)
+        lap = sph_laplacian(lat.position, p, kind, lat.indptr, lat.indices, H,
+                            quadratic_alpha(H, 2), ETA, L0**2)
     else:
         n0, lam = op.lattice_constants(L0, re, 2)
         lap = op.mps_laplacian(lat.position, p[:, None], kind, lat.indptr, lat.indices, re,

@@ -38,7 +38,8 @@ import numpy as np
 from numba import njit, prange
 
 from .compiled import PARALLEL
-from .particles import FLUID, ParticleState, row_components
+from .particles import FLUID, ParticleState
+from .rows import row_components
 
 #: Most events of one kind kept in the list; later ones are only counted.
 MAX_EVENTS_PER_KIND: int = 20

@@ -35,9 +35,9 @@ import numpy as np
 from numba import njit, prange
 
 from .compiled import FASTMATH, PARALLEL
-from .kernels import QUADRATIC_SUPPORT, mps_weight, quadratic_dw_over_r, quadratic_w
-from .neighbors import pair_difference, squared_distance
+from .kernels import mps_weight, quadratic_dw_over_r, quadratic_w
 from .particles import DUMMY, FLUID
+from .rows import pair_difference, squared_distance
 
 #: Divergence formula codes used by :func:`divergence` (equations.md section 6).
 BDAF: int = 0
@@ -182,50 +182,11 @@ def sph_laplacian_factor(r, h, dw_scale, eta):
     in the result (the PPE passes V alpha_d / h), computed once outside the pair loop.
     On 0 < r < 2h this is the SPH Laplacian's pair weight -2 F_ij > 0; at r >= 2h it
     is <= 0 and at r = 0 it is -0 (NaN if eta = 0, a division by zero outside numba's
-    parallel kernels), so a caller either selects it (:func:`sph_laplacian_weight`) or
-    keeps only positive values (the PPE assembly). With no test of its own, the pair
+    parallel kernels), so a caller keeps only positive values (the PPE assembly) or
+    selects it by r. With no test of its own, the pair
     loops that call it run in SIMD lanes (tests on r inside kept them scalar).
     """
     return -2.0 * dw_scale * r * (0.375 * r / h - 0.75) / (r * r + eta * eta)
-
-
-@njit(cache=True, inline="always")
-def sph_laplacian_weight(r, h, dw_scale, eta):
-    """Pair weight -2 F_ij >= 0 of the SPH Laplacian (section 5) times a constant
-    (:func:`sph_laplacian_factor`), 0 outside 0 < r < 2h.
-
-    Coincident particles (r = 0) get weight 0 (their F_ij is undefined when eta = 0);
-    NaN propagates.
-    """
-    f = sph_laplacian_factor(h if r == 0.0 else r, h, dw_scale, eta)
-    return 0.0 if (r == 0.0 or r >= QUADRATIC_SUPPORT * h) else f
-
-
-@njit(cache=True, parallel=PARALLEL, fastmath=FASTMATH)
-def sph_laplacian(position, field, kind, indptr, indices, h, alpha, eta, volume):
-    """SPH (Morris / Cummins-Rudman) Laplacian of a scalar field (section 5, the paper's eq. 12).
-
-    <lap phi>_i = sum_j 2 V (phi_i - phi_j) F_ij with uniform volume V = m / rho0 (which
-    keeps the PPE matrix symmetric); fluid and wall neighbours, dummy rows 0.
-    """
-    n = position.shape[0]
-    out = np.zeros(n)
-    dw_scale = volume * alpha / h  # V alpha_d / h, the weight's constant
-    for i in prange(n):
-        if kind[i] == DUMMY:
-            continue
-        s = 0.0
-        for p in range(indptr[i], indptr[i + 1]):
-            j = indices[p]
-            if kind[j] == DUMMY:
-                continue
-            r2 = squared_distance(position, i, j)
-            r = np.sqrt(r2)
-            if r >= 2.0 * h:
-                continue
-            s += sph_laplacian_weight(r, h, dw_scale, eta) * (field[j] - field[i])
-        out[i] = s
-    return out
 
 
 @njit(cache=True, parallel=PARALLEL, fastmath=FASTMATH)

@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from .rows import row_components
+
 FLUID: int = 0
 WALL: int = 1
 DUMMY: int = 2
@@ -27,22 +29,6 @@ KIND_NAMES: dict[int, str] = {FLUID: "fluid", WALL: "wall", DUMMY: "dummy"}
 
 #: ``max_speed``'s ``only_kind`` for every particle kind.
 ALL_KINDS: int = -1
-
-
-@njit(cache=True, inline="always")
-def row_components(field, i):  # noqa: ANN001, ANN201
-    """Components (x, y, z) of row i of an (N, d) array, d = 1, 2 or 3; 0 beyond d.
-
-    The per-particle screens read rows through it rather than looping over the
-    dimension, so that their loops run in SIMD lanes (the tests on d are the same for
-    every row: LLVM makes one loop per dimension), as the neighbour loops do with
-    :func:`mpsflow.neighbors.pair_difference`.
-    """
-    d = field.shape[1]
-    x = field[i, 0]
-    y = field[i, 1] if d > 1 else 0.0
-    z = field[i, 2] if d > 2 else 0.0
-    return x, y, z
 
 
 @njit(cache=True)

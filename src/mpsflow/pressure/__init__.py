@@ -1,6 +1,7 @@
 """The pressure Poisson equation: source terms, matrix assembly and linear solvers."""
 
-from .ppe import CSRArrays, PPESystem, assemble_ppe
+from .csr import CSRArrays
+from .ppe import PPESystem, assemble_ppe
 from .solvers import PRECONDITIONERS, SOLVERS, PPESolver, SolveResult, solve_ppe
 from .sources import SOURCE_TERMS, SourceContext, SourceTerm, source_names
 

@@ -41,9 +41,9 @@ import scipy.sparse as sp
 from numba import get_num_threads, prange
 
 from ..compiled import FASTMATH, PARALLEL
-from ..neighbors import unsigned
-from .coarsening import CSR, ruge_stuben_levels
-from .ppe import CSRArrays
+from ..rows import unsigned
+from .coarsening import ruge_stuben_levels
+from .csr import CSRArrays
 
 #: Rows per smoother block and entries per partial sum (fixed, so results do not
 #: depend on the thread count).
@@ -71,6 +71,11 @@ PARALLEL_LEVEL_ROWS = 4096
 class Hierarchy:
     """An AMG hierarchy flattened into arrays, level after level.
 
+    This is the V-cycle's internal layout of the levels' matrices, not a second matrix
+    type: the set-up builds each level as a :class:`~mpsflow.pressure.csr.CSRArrays`
+    (:func:`~mpsflow.pressure.coarsening.ruge_stuben_levels`), and
+    :func:`build_hierarchy` copies them into one set of arrays per kind (A, P, R) so that
+    a whole V-cycle runs on a few arrays (and a checkpoint stores them as they are).
     Level l has ``sizes[l]`` rows starting at ``row_offset[l]`` of the stacked
     vectors. The matrices of the coarse levels l >= 1 are stacked CSR arrays
     (``a_ptr`` has one extra entry per level; level l's rows start at
@@ -142,11 +147,11 @@ def _stack_rows(ptr, idx, val, out_ptr, out_idx, out_val, slot, base):  # noqa: 
             out_val[pos] = v
 
 
-def _stack(matrices: list[CSR]) -> tuple[np.ndarray, ...]:
+def _stack(matrices: list[CSRArrays]) -> tuple[np.ndarray, ...]:
     """Stack CSR matrices, columns sorted within rows: (indptr, indices, values, first
     indptr slot of each).
 
-    Pointers and indices are unsigned (see :func:`mpsflow.neighbors.unsigned`), values
+    Pointers and indices are unsigned (see :func:`mpsflow.rows.unsigned`), values
     single precision (see :data:`PRECONDITIONER_DTYPE`); the outputs are allocated once
     and filled (no temporary copies).
     """
@@ -525,7 +530,7 @@ def amg_cg(matrix: sp.csr_matrix, rhs: np.ndarray, x0: np.ndarray | None,
 
     ``matrix`` is a scipy CSR matrix or anything with its ``indptr``, ``indices``,
     ``data`` and ``has_sorted_indices`` (the assembly's
-    :class:`~mpsflow.pressure.ppe.CSRArrays`). The hierarchy may come from an earlier
+    :class:`~mpsflow.pressure.csr.CSRArrays`). The hierarchy may come from an earlier
     matrix of the same size: its V-cycle, smoothing the current matrix on the finest
     level, is still SPD, and any SPD preconditioner keeps CG exact. Stops when the
     recursively updated residual falls to rtol ||rhs||, as scipy's cg does. Returns (x,
@@ -585,9 +590,3 @@ def v_cycle_function(hierarchy: Hierarchy, matrix: sp.csr_matrix
         return out
 
     return apply
-
-
-def apply_v_cycle(hierarchy: Hierarchy, matrix: sp.csr_matrix, rhs: np.ndarray) -> np.ndarray:
-    """One V-cycle of ``hierarchy``, smoothing ``matrix`` on the finest level, applied to
-    ``rhs`` once (see :func:`v_cycle_function` for repeated applications)."""
-    return v_cycle_function(hierarchy, matrix)(rhs)

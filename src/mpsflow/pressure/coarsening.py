@@ -31,7 +31,8 @@ import numpy as np
 from numba import njit
 from pyamg import amg_core
 
-from ..neighbors import unsigned
+from ..rows import unsigned
+from .csr import CSRArrays
 
 #: pyamg's classical strength threshold: a_ij is strong when |a_ij| >= THETA max_k |a_ik|.
 THETA: float = 0.25
@@ -46,21 +47,15 @@ _C_NODE = 1
 INTERPOLATION: str = "direct"
 
 
-class CSR(NamedTuple):
-    """A CSR matrix as plain arrays: 32-bit pointers and column indices, float64 values."""
-
-    indptr: np.ndarray
-    indices: np.ndarray
-    data: np.ndarray
-    shape: tuple[int, int]
-
-
 class Level(NamedTuple):
-    """One level of the hierarchy: its matrix and, above the coarsest, P and R."""
+    """One level of the hierarchy: its matrix A_l and, above the coarsest, the
+    interpolation P_l (rows of level l, columns of level l+1) and the restriction
+    R_l = P_l^T; pointers and column indices int32 (pyamg's kernels' type), values
+    float64."""
 
-    A: CSR
-    P: CSR | None
-    R: CSR | None
+    A: CSRArrays
+    P: CSRArrays | None
+    R: CSRArrays | None
 
 
 @njit(cache=True)
@@ -228,17 +223,19 @@ def _product(a_ptr, a_idx, a_val, b_ptr, b_idx, b_val, n_cols, size):  # noqa: A
     return c_ptr, c_idx[:nnz], c_val[:nnz]
 
 
-def _multiply(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...], n_cols: int
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The product of two CSR matrices given as (pointers, columns, values, ...) by
-    :func:`_product`, its size counted first; the integers are handed over unsigned (see
-    :func:`mpsflow.neighbors.unsigned`: measured, the product's pass 2x faster)."""
-    a_ptr, a_idx, b_ptr, b_idx = unsigned(a[0]), unsigned(a[1]), unsigned(b[0]), unsigned(b[1])
-    return _product(a_ptr, a_idx, a[2], b_ptr, b_idx, b[2], n_cols,
-                    _product_size(a_ptr, a_idx, b_ptr, b_idx, n_cols))
+def _multiply(a: CSRArrays, b: CSRArrays) -> CSRArrays:
+    """The sparse product A B by :func:`_product`, its size counted first (its rows'
+    columns in scipy's order, not sorted); the integers are handed over unsigned (see
+    :func:`mpsflow.rows.unsigned`)."""
+    n_cols = b.shape[1]
+    a_ptr, a_idx, b_ptr, b_idx = (unsigned(a.indptr), unsigned(a.indices), unsigned(b.indptr),
+                                  unsigned(b.indices))
+    product = _product(a_ptr, a_idx, a.data, b_ptr, b_idx, b.data, n_cols,
+                       _product_size(a_ptr, a_idx, b_ptr, b_idx, n_cols))
+    return CSRArrays(*product, n_cols, has_sorted_indices=False)
 
 
-def _coarsen(a: CSR) -> tuple[CSR, CSR] | None:
+def _coarsen(a: CSRArrays) -> tuple[CSRArrays, CSRArrays] | None:
     """(P, R) of one Ruge-Stueben coarsening of ``a``, or None where the splitting makes
     every point coarse or every point fine (pyamg then stops)."""
     n = a.shape[0]
@@ -258,7 +255,8 @@ def _coarsen(a: CSR) -> tuple[CSR, CSR] | None:
     amg_core.rs_direct_interpolation_pass2(n, a.indptr, a.indices, a.data, c_ptr, c_idx,
                                            c_val, splitting, p_ptr, p_idx, p_val)
     r_ptr, r_idx, r_val = _transpose(unsigned(p_ptr), unsigned(p_idx), p_val, coarse)
-    return CSR(p_ptr, p_idx, p_val, (n, coarse)), CSR(r_ptr, r_idx, r_val, (coarse, n))
+    return (CSRArrays(p_ptr, p_idx, p_val, coarse, has_sorted_indices=False),
+            CSRArrays(r_ptr, r_idx, r_val, n))  # R: a transpose, its rows sorted
 
 
 def ruge_stuben_levels(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
@@ -267,13 +265,12 @@ def ruge_stuben_levels(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray
     ``indices``, ``data``) with direct interpolation, bit for bit (see the module's
     docstring): coarsened while a level has more than ``max_coarse`` rows and there are
     fewer than ``max_levels`` levels."""
-    n = indptr.shape[0] - 1
     if int(indptr[-1]) > np.iinfo(np.int32).max:
         raise ValueError(f"PPE matrix with {int(indptr[-1])} entries: the AMG set-up takes "
                          f"at most {np.iinfo(np.int32).max} (32-bit indices, pyamg's kernels)")
-    a = CSR(np.ascontiguousarray(indptr, dtype=np.int32),
-            np.ascontiguousarray(indices, dtype=np.int32),
-            np.ascontiguousarray(data, dtype=np.float64), (n, n))
+    a = CSRArrays(np.ascontiguousarray(indptr, dtype=np.int32),
+                  np.ascontiguousarray(indices, dtype=np.int32),
+                  np.ascontiguousarray(data, dtype=np.float64), has_sorted_indices=False)
     levels: list[Level] = []
     while len(levels) + 1 < max_levels and a.shape[0] > max_coarse:
         step = _coarsen(a)
@@ -281,7 +278,6 @@ def ruge_stuben_levels(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray
             break
         p, r = step
         levels.append(Level(a, p, r))
-        nc = r.shape[0]
-        a = CSR(*_multiply(_multiply(r, a, a.shape[1]), p, nc), (nc, nc))
+        a = _multiply(_multiply(r, a), p)  # the Galerkin product A_{l+1} = (R_l A_l) P_l
     levels.append(Level(a, None, None))
     return levels

@@ -38,9 +38,10 @@ from numba import get_num_threads, njit, prange
 
 from ..compiled import FASTMATH, PARALLEL
 from ..kernels import mps_weight
-from ..neighbors import squared_distance, unsigned
 from ..operators import sph_laplacian_factor
 from ..particles import DUMMY
+from ..rows import squared_distance, unsigned
+from .csr import CSRArrays
 
 LAPLACIAN_SPH: int = 0
 LAPLACIAN_MPS: int = 1
@@ -294,38 +295,6 @@ def _floating_rows(row_ptr, cols, grounded):
     for r in range(m):
         floating[r] = not reached[r]
     return floating
-
-
-@dataclass(frozen=True)
-class CSRArrays:
-    """A square sparse matrix as the three CSR arrays the compiled solver reads, with
-    column indices sorted and unique in every row.
-
-    It offers the part of scipy's CSR interface the AMG-CG solver uses (``indptr``,
-    ``indices``, ``data``, ``shape``, ``has_sorted_indices``, :meth:`tocsr`). The step
-    hands the solver these arrays instead of a scipy matrix: scipy's constructor, though
-    it copies nothing, cost 0.21 ms of every step at 20k particles (interpreter work, in
-    caches the step's kernels had emptied), and the solver needs a scipy matrix only to
-    build an AMG hierarchy or for the other preconditioners.
-    """
-
-    indptr: np.ndarray
-    indices: np.ndarray
-    data: np.ndarray
-
-    has_sorted_indices = True
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        """(rows, columns)."""
-        m = self.indptr.shape[0] - 1
-        return m, m
-
-    def tocsr(self) -> sp.csr_matrix:
-        """The scipy matrix of these arrays (sharing the values)."""
-        matrix = sp.csr_matrix((self.data, self.indices, self.indptr), shape=self.shape)
-        matrix.has_sorted_indices = True
-        return matrix
 
 
 @dataclass
