@@ -37,7 +37,7 @@ from .config import (
 from .integrator import PHASES
 from .output import RUN_MARKERS
 from .output import logger as run_logger
-from .pressure.sources import SOURCE_TERMS
+from .methods import REGISTRIES, SOURCE_TERMS
 from .simulation import RunResult, Simulation, SimulationError
 from .warmup import compile_worker
 
@@ -232,12 +232,17 @@ def run(case: str | None, settings: tuple[str, ...], out_dir: Path | None, overw
 
 @main.command()
 def cases() -> None:
-    """List the built-in cases and the PPE source terms."""
+    """List the built-in cases and every registered method component, with its options."""
     for name, info in CASES.items():
         click.echo(f"{name:14s} {info.description}")
-    click.echo("\nsource terms (numerics.source):")
-    for name, term in sorted(SOURCE_TERMS.items()):
-        click.echo(f"  {name:8s} {term.description} [{term.reference}]")
+    for registry in REGISTRIES:
+        click.echo(f"\n{registry.kind}s ({registry.key}):")
+        for name, component in registry.items():
+            click.echo(f"  {name:10s} {component.description} [{component.citation}]")
+            for _, opt in component.options():
+                section = registry.key.split(".")[0]
+                click.echo(f"  {'':10s}   {section}.{opt.key} = {opt.default!r} ({opt.unit}): "
+                           f"{opt.description}")
 
 
 @main.command("show-config")
@@ -424,7 +429,7 @@ def bench(sizes: str, threads: str | None, steps: int, warmup: int, repeat: int,
     if case_name not in CASES:
         _fail(f"unknown case {case_name!r}; allowed: {', '.join(CASES)}")
     if source not in SOURCE_TERMS:
-        _fail(f"unknown source {source!r}; allowed: {', '.join(SOURCE_TERMS)}")
+        _fail(SOURCE_TERMS.unknown(source))
     try:
         overrides = {".".join(path): value for path, value in map(parse_override, settings)}
         case_config(case_name, overrides)

@@ -19,9 +19,27 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
-from .pressure.sources import source_names
+from .methods import (
+    COLLISION_MODELS,
+    DENSITY_MODELS,
+    GRADIENTS,
+    LAPLACIANS,
+    PRECONDITIONERS,
+    SOLVERS,
+    SOURCE_TERMS,
+    numerics_options,
+)
+from .registry import Option, Registry, UnknownComponentError
 
 #: Fewest particles a fluid block may have across its thinnest side.
 MIN_PARTICLES_ACROSS: int = 3
@@ -125,37 +143,90 @@ class Domain(_Model):
     margin: float = Field(0.1, ge=0, description="margin added to the default box (m)")
 
 
-class Numerics(_Model):
-    """Discretisation choices (lengths in units of l0)."""
+def _choice(registry: Registry, default: str) -> Any:
+    """A field naming a component of ``registry`` (validated against it, with "did you
+    mean" in the error)."""
+    return Field(default, description=f"{registry.kind}: {', '.join(registry.names())}")
 
-    source: str = Field("ddaf", description="PPE source term: " + ", ".join(source_names()))
-    laplacian: Literal["sph", "mps"] = Field("sph", description="Laplacian in the PPE")
-    density_model: Literal["summation", "constant", "pnd"] = Field(
-        "summation", description="density in the SPH sums")
-    gradient: Literal["mps", "sph"] = Field(
-        "mps", description="pressure gradient: MPS with p_hat = min, or SPH symmetric")
+
+def _registered(registry: Registry, value: Any) -> str:
+    try:
+        return registry.validate(value)
+    except UnknownComponentError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+class Numerics(_Model):
+    """Discretisation choices (lengths in units of l0).
+
+    Besides these fields, every option a registered component declares
+    (:func:`mpsflow.methods.numerics_options`) is a key of this section, validated
+    against its own bounds and filled with its default.
+    """
+
+    model_config = ConfigDict(extra="allow", validate_default=True, allow_inf_nan=False)
+
+    source: str = _choice(SOURCE_TERMS, "ddaf")
+    laplacian: str = _choice(LAPLACIANS, "sph")
+    density_model: str = _choice(DENSITY_MODELS, "summation")
+    gradient: str = _choice(GRADIENTS, "mps")
     smoothing_length: float = Field(1.3, ge=0.8, le=3.0, description="kernel h (l0)")
-    eta: float = Field(0.1, gt=0, le=1.0, description="Laplacian regulariser eta (h)")
     pnd_radius: float = Field(2.1, ge=1.2, le=5.0, description="r_e of PND and gradient (l0)")
     laplacian_radius: float = Field(4.0, ge=1.2, le=6.0, description="r_e of MPS Laplacian (l0)")
     sort_interval: int = Field(
         100, ge=0, description="steps between re-sorting the particles along the Z-curve of the "
         "neighbour search's cells (memory locality of neighbour loops); 0: never")
     surface_threshold: float = Field(0.97, gt=0, lt=1, description="beta: surface if n < beta n0")
-    collision: bool = Field(True, description="apply the collision model")
-    collision_distance: float = Field(0.5, gt=0, lt=1, description="collision distance (l0)")
-    restitution: float = Field(0.2, ge=0, le=1, description="collision restitution coefficient")
+    collision: bool | str = Field(
+        True, description="collision model: true (the first of "
+        f"{', '.join(COLLISION_MODELS.names())}), false (none) or a model's name")
     compressibility: float = Field(0.45e-9, ge=0, le=1e-5, description="alpha_c (1/Pa)")
-    pnd_relaxation: float = Field(0.2, gt=0, le=1, description="gamma of the pnd source")
     clip_negative_pressure: bool = Field(True, description="set p < 0 to 0 after the solve")
     neighbor_skin: float = Field(0.5, ge=0, le=2, description="Verlet skin of the list (l0)")
 
-    @field_validator("source")
+    @field_validator("source", "laplacian", "density_model", "gradient", "collision")
     @classmethod
-    def _known_source(cls, value: str) -> str:
-        if value not in source_names():
-            raise ValueError(f"unknown source term; allowed: {', '.join(source_names())}")
-        return value
+    def _known_component(cls, value: Any, info: Any) -> Any:
+        registry = {"source": SOURCE_TERMS, "laplacian": LAPLACIANS,
+                    "density_model": DENSITY_MODELS, "gradient": GRADIENTS,
+                    "collision": COLLISION_MODELS}[info.field_name]
+        return value if isinstance(value, bool) else _registered(registry, value)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _known_keys(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            options = numerics_options()
+            for key in data:
+                if key not in cls.model_fields and key not in options:
+                    close = difflib.get_close_matches(
+                        key, [*cls.model_fields, *options], n=1)
+                    hint = (f"; did you mean 'numerics.{close[0]}'?" if close else
+                            f"; allowed keys: {', '.join([*cls.model_fields, *options])}")
+                    raise ConfigError(f"unknown key 'numerics.{key}'{hint}")
+        return data
+
+    @model_validator(mode="after")
+    def _component_options(self) -> Numerics:
+        extra = self.__pydantic_extra__
+        assert extra is not None
+        given = dict(extra)
+        extra.clear()
+        for key, (opt, _) in numerics_options().items():
+            value = given.get(key, opt.default)
+            try:
+                extra[key] = _option_adapter(opt).validate_python(value)
+            except ValidationError as exc:
+                msg = exc.errors(include_url=False)[0]["msg"]
+                raise ConfigError(f"numerics.{key} = {value!r}: {msg}") from None
+        return self
+
+
+def _option_adapter(opt: Option) -> TypeAdapter:
+    """The validator of a component's option: its type, bounds, finite."""
+    return TypeAdapter(Annotated[opt.annotation, Field(strict=opt.annotation is bool,
+                                                       allow_inf_nan=False,
+                                                       **dict(opt.constraints))])
 
 
 class Time(_Model):
@@ -172,12 +243,15 @@ class Time(_Model):
 class Solver(_Model):
     """Linear solver of the PPE."""
 
-    method: Literal["cg", "bicgstab", "direct"] = Field("cg", description="Krylov method")
-    preconditioner: Literal["jacobi", "ic", "amg", "none"] = Field(
-        "amg", description="M^-1: Ruge-Stueben AMG (hierarchy reused across steps), Jacobi, "
-        "incomplete Cholesky IC(0) (ICCG), none")
+    method: str = _choice(SOLVERS, "cg")
+    preconditioner: str = _choice(PRECONDITIONERS, "amg")
     rtol: float = Field(1e-8, gt=0, lt=1, description="relative residual tolerance")
     max_iterations: int = Field(2000, gt=0, description="iteration limit")
+
+    @field_validator("method", "preconditioner")
+    @classmethod
+    def _known_component(cls, value: Any, info: Any) -> str:
+        return _registered(SOLVERS if info.field_name == "method" else PRECONDITIONERS, value)
 
 
 class Output(_Model):
@@ -519,4 +593,7 @@ def option_reference(model: type[BaseModel] = CaseConfig, prefix: str = ""
         else:
             default = None if field.is_required() else field.default
             rows.append((key, default, field.description or ""))
+    if model is Numerics:
+        rows += [(prefix + key, opt.default, f"{opt.description} ({opt.unit}; {users})")
+                 for key, (opt, users) in numerics_options().items()]
     return rows

@@ -14,7 +14,8 @@ from t^n to t^{n+1}:
    r^{n+1} = r* - dt^2/rho0 grad p.
 
 The function never reads configuration files or writes output; its inputs are
-the state, the neighbour list and a :class:`Scheme` of derived constants.
+the state, the neighbour list and a :class:`~mpsflow.methods.Scheme` of components and
+constants, whose components it calls (it compares no names).
 """
 
 from __future__ import annotations
@@ -23,20 +24,17 @@ import time
 from collections import defaultdict
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange
 
 from . import operators
 from .compiled import PARALLEL
-from .kernels import QUADRATIC_SUPPORT, quadratic_alpha
+from .methods import Scheme, SourceContext, StepPairs
 from .neighbors import NeighborList, filter_pairs_multi
 from .particles import DUMMY, FLUID, ParticleState
-from .pressure import SOURCE_TERMS, PPESolver, SourceContext, assemble_ppe
-
-DENSITY_MODELS: tuple[str, ...] = ("summation", "constant", "pnd")
-GRADIENTS: tuple[str, ...] = ("mps", "sph")
+from .pressure import LinearSolver, assemble_ppe
 
 #: Phases of a step, in order, as reported by :class:`PhaseTimer`.
 PHASES: tuple[str, ...] = (
@@ -49,91 +47,6 @@ PHASES: tuple[str, ...] = (
     "solve",
     "correction",
 )
-
-
-@dataclass(frozen=True)
-class Scheme:
-    """Every constant a time step needs, with lengths in metres (derived from l0)."""
-
-    dim: int
-    l0: float
-    rho0: float
-    gravity: tuple[float, ...]
-    viscosity: float
-    source: str
-    laplacian: str
-    density_model: str
-    gradient: str
-    h: float
-    eta: float
-    re_pnd: float
-    re_lap: float
-    beta: float
-    collision: bool
-    collision_distance: float
-    restitution: float
-    compressibility: float
-    relaxation: float
-    clip_negative_pressure: bool
-    skin: float
-    solver: str = "cg"
-    preconditioner: str = "jacobi"
-    rtol: float = 1e-8
-    max_iterations: int = 2000
-    # derived constants, filled in __post_init__
-    alpha: float = field(init=False)
-    mass: float = field(init=False)
-    volume: float = field(init=False)
-    n0: float = field(init=False)
-    n0_lap: float = field(init=False)
-    lambda_lap: float = field(init=False)
-
-    def __post_init__(self) -> None:
-        if self.source not in SOURCE_TERMS:
-            raise ValueError(f"unknown source {self.source!r}; allowed: {', '.join(SOURCE_TERMS)}")
-        if self.density_model not in DENSITY_MODELS:
-            raise ValueError(f"unknown density model {self.density_model!r}")
-        if self.gradient not in GRADIENTS:
-            raise ValueError(f"unknown gradient {self.gradient!r}")
-        set_ = object.__setattr__
-        set_(self, "alpha", quadratic_alpha(self.h, self.dim))
-        set_(self, "volume", self.l0**self.dim)
-        set_(self, "mass", self.rho0 * self.l0**self.dim)
-        set_(self, "n0", operators.lattice_constants(self.l0, self.re_pnd, self.dim)[0])
-        n0_lap, lam = operators.lattice_constants(self.l0, self.re_lap, self.dim)
-        set_(self, "n0_lap", n0_lap)
-        set_(self, "lambda_lap", lam)
-
-    @property
-    def near_radius(self) -> float:
-        """Reach of the kernel operators, PND, gradient and collision: max(2h, r_e, collision)."""
-        return max(QUADRATIC_SUPPORT * self.h, self.re_pnd, self.collision_distance)
-
-    @property
-    def ppe_radius(self) -> float:
-        """Reach of the PPE Laplacian: 2h (SPH) or the MPS Laplacian's r_e."""
-        return QUADRATIC_SUPPORT * self.h if self.laplacian == "sph" else self.re_lap
-
-    @property
-    def radius(self) -> float:
-        """Largest radius any operator of this scheme uses (the neighbour-search radius).
-
-        The MPS Laplacian's r_e counts only when it is used (viscosity or PPE).
-        """
-        radius = max(self.near_radius, self.ppe_radius)
-        return max(radius, self.re_lap) if self.viscosity > 0.0 else radius
-
-    @property
-    def sub_radii(self) -> tuple[float, ...]:
-        """Radii of the neighbour sub-lists worth keeping (shorter than :attr:`radius`).
-
-        The collision model gets its own list: its reach (0.5 l0 by default) holds a
-        few pairs per particle against some 25 within the kernel's reach.
-        """
-        radii = {self.near_radius, self.ppe_radius}
-        if self.collision:
-            radii.add(self.collision_distance)
-        return tuple(sorted(r for r in radii if r < self.radius))
 
 
 class PhaseTimer:
@@ -226,63 +139,38 @@ def _correct(velocity, position, grad, velocity_factor, position_factor):  # noq
             position[i, k] -= position_factor * grad[i, k]
 
 
-def step_pairs(position: np.ndarray, nlist: NeighborList, scheme: Scheme
-               ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+def step_pairs(position: np.ndarray, nlist: NeighborList, scheme: Scheme) -> StepPairs:
     """The pairs closer than the kernel's reach 2h and closer than the PND's r_e at
     ``position``, filtered from the Verlet list for this step.
 
-    The Verlet list holds every pair within reach + skin; once the particles are out of
-    their initial lattice a third of that list lies beyond the reach, at unpredictable
-    places, and every operator loop paid for a mispredicted cut-off test there
-    (measured in a flowing dam break). Exact lists cost one filtering pass per step.
+    The Verlet list holds every pair within reach + skin, a third of them beyond the
+    reach once the particles are out of their lattice; exact lists cost one filtering
+    pass per step and save every operator loop the cut-off test on those pairs.
     """
-    kernel_reach = QUADRATIC_SUPPORT * scheme.h
-    radii = tuple(dict.fromkeys((kernel_reach, scheme.re_pnd)))  # one list if they are equal
+    lat = scheme.lattice
+    radii = tuple(dict.fromkeys((lat.kernel_reach, lat.re_pnd)))  # one list if they are equal
     lists = filter_pairs_multi(position, *nlist.pairs(max(radii)), radii)
-    return lists[0], lists[-1]
-
-
-def density_field(state_kind: np.ndarray, position: np.ndarray, pnd: np.ndarray,
-                  kernel_pairs: tuple[np.ndarray, np.ndarray], scheme: Scheme) -> np.ndarray:
-    """Density rho_i entering the SPH sums (section 15): summation, constant rho0 or rho0 n_i/n0.
-
-    ``kernel_pairs`` holds (at least) every pair within the kernel's reach 2h.
-    """
-    if scheme.density_model == "summation":
-        indptr, indices = kernel_pairs
-        rho = operators.sph_density(position, state_kind, indptr, indices,
-                                    scheme.h, scheme.alpha, scheme.mass)
-    elif scheme.density_model == "pnd":
-        rho = scheme.rho0 * pnd / scheme.n0
-    else:
-        rho = np.full(position.shape[0], scheme.rho0)
-    rho[state_kind == DUMMY] = scheme.rho0
-    return rho
-
-
-def make_solver(scheme: Scheme) -> PPESolver:
-    """The PPE solver of ``scheme`` (keeps an AMG hierarchy between steps)."""
-    return PPESolver(scheme.solver, scheme.preconditioner, scheme.rtol, scheme.max_iterations)
+    return StepPairs(lists[0], lists[-1], nlist)
 
 
 def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float,
-            timer: PhaseTimer | None = None, solver: PPESolver | None = None) -> StepInfo:
+            timer: PhaseTimer | None = None, solver: LinearSolver | None = None) -> StepInfo:
     """Advance ``state`` by one semi-implicit step of size ``dt`` (section 8), in place.
 
     The state's arrays are replaced by new ones, never written into: a snapshot holding
-    the old arrays (:class:`~mpsflow.checkpoint.Snapshot`) keeps the state before the
-    step. ``solver`` carries the preconditioner between steps; a fresh one is used if
-    omitted.
+    the old arrays keeps the state before the step. ``solver`` carries what its
+    preconditioner keeps between steps; a fresh one is used if omitted.
     """
     timer = timer or PhaseTimer()
-    solver = solver or make_solver(scheme)
+    solver = solver or scheme.solver.build()
+    lat = scheme.lattice
     kind = state.kind
     with timer.phase("neighbours"):
         rebuilt = nlist.update(state.position)
     with timer.phase("explicit"):
         viscous = (operators.mps_laplacian(
-            state.position, state.velocity, kind, *nlist.pairs(scheme.re_lap),
-            scheme.re_lap, scheme.n0_lap, scheme.lambda_lap) if scheme.viscosity > 0.0
+            state.position, state.velocity, kind, *nlist.pairs(lat.re_lap),
+            lat.re_lap, lat.n0_lap, lat.lambda_lap) if scheme.viscosity > 0.0
             else np.zeros_like(state.velocity))
         velocity, position = _predict(state.position, state.velocity, kind, viscous,
                                       np.asarray(scheme.gravity, dtype=float),
@@ -290,50 +178,39 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
     with timer.phase("neighbours"):
         rebuilt = nlist.update(position) or rebuilt
     collisions = 0
-    if scheme.collision:
+    if scheme.collision is not None:
         with timer.phase("collision"):
-            collisions = int(operators.collision(
-                position, velocity, kind, *nlist.pairs(scheme.collision_distance),
-                scheme.collision_distance, scheme.restitution, dt))
+            collisions = scheme.collision.apply(position, velocity, kind, nlist, dt)
     with timer.phase("neighbours"):
         rebuilt = nlist.update(position) or rebuilt
-        kernel_pairs, pnd_pairs = step_pairs(position, nlist, scheme)
+        pairs = step_pairs(position, nlist, scheme)
     with timer.phase("pnd_surface"):
-        n_star = operators.pnd(position, kind, *pnd_pairs, scheme.re_pnd)
-        surface = (kind != DUMMY) & (n_star < scheme.beta * scheme.n0)
+        n_star = operators.pnd(position, kind, *pairs.pnd, lat.re_pnd)
+        surface = (kind != DUMMY) & (n_star < scheme.beta * lat.n0)
     with timer.phase("source"):
-        rho = density_field(kind, position, n_star, kernel_pairs, scheme)
-        ctx = SourceContext(position, velocity, kind, rho, n_star, *kernel_pairs, dt,
-                            scheme.n0, scheme.h, scheme.alpha, scheme.mass, scheme.relaxation)
-        div = SOURCE_TERMS[scheme.source].divergence(ctx)
-        rhs = -(scheme.rho0 / dt) * div
+        rho = scheme.density.density(position, kind, n_star, pairs.kernel, lat)
+        ctx = SourceContext(position, velocity, kind, rho, n_star, pairs.kernel, dt, lat)
+        div = scheme.source.divergence(ctx)
+        rhs = scheme.source.right_hand_side(ctx, div)
     with timer.phase("assembly"):
+        diagonal = scheme.compressibility * lat.rho0 / dt**2
+        extra = scheme.source.diagonal(ctx)
         system = assemble_ppe(
-            position, kind, surface,
-            *(kernel_pairs if scheme.laplacian == "sph" else nlist.pairs(scheme.re_lap)),
-            laplacian=scheme.laplacian,
-            h=scheme.h, alpha=scheme.alpha, eta=scheme.eta, volume=scheme.volume,
-            re_lap=scheme.re_lap, n0_lap=scheme.n0_lap, lambda_lap=scheme.lambda_lap,
-            compressibility_diagonal=scheme.compressibility * scheme.rho0 / dt**2,
-            surface_rows=scheme.preconditioner == "amg")
+            position, kind, surface, scheme.laplacian.pairs(pairs, lat),
+            scheme.laplacian.coefficients(lat),
+            diagonal=diagonal + extra if extra else diagonal,
+            dirichlet_rows=solver.wants_dirichlet_rows)
     with timer.phase("solve"):
         b, x0 = _solve_inputs(system.rows, surface, rhs, state.pressure)
         result = solver.solve(system.csr, b, x0)
         pressure = _pressure_field(system.rows, result.x, state.n,
                                    scheme.clip_negative_pressure)
     with timer.phase("correction"):
-        if scheme.gradient == "mps":
-            grad = operators.mps_gradient(position, pressure, kind, *pnd_pairs,
-                                          scheme.re_pnd, scheme.n0)
-        else:
-            grad = operators.sph_gradient(position, pressure, kind, rho, *kernel_pairs,
-                                          scheme.h, scheme.alpha, scheme.mass,
-                                          operators.GRADIENT_SYMMETRIC)
-        _correct(velocity, position, grad, dt / scheme.rho0, dt * dt / scheme.rho0)
+        grad = scheme.gradient.gradient(position, pressure, kind, rho, pairs, lat)
+        _correct(velocity, position, grad, dt / lat.rho0, dt * dt / lat.rho0)
     state.position, state.velocity, state.pressure = position, velocity, pressure
     state.pnd, state.density, state.divergence, state.source = n_star, rho, div, rhs
     state.surface = surface
     return StepInfo(dt, result.iterations, result.residual, result.converged,
                     system.inner, int(np.count_nonzero(surface)), system.isolated,
                     collisions, rebuilt)
-

@@ -58,7 +58,7 @@ logger.addHandler(logging.NullHandler())
 def kinetic_energy(sim: Simulation) -> float:
     """Kinetic energy of the fluid, sum 0.5 m |u|^2 (J; per metre of depth in 2D)."""
     v = sim.state.velocity[sim.state.kind == FLUID]
-    return 0.5 * sim.scheme.mass * float(np.einsum("ij,ij->", v, v))
+    return 0.5 * sim.scheme.lattice.mass * float(np.einsum("ij,ij->", v, v))
 
 
 def environment() -> dict[str, str]:

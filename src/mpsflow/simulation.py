@@ -33,8 +33,9 @@ from . import __version__, geometry
 from . import checkpoint as _checkpoint
 from .config import CaseConfig, ConfigError, apply_overrides, load_toml, to_dict, validate_config
 from .health import DT_MIN_FRACTION, HealthMonitor, SimulationError
-from .integrator import PHASES, PhaseTimer, Scheme, StepInfo, advance, make_solver
+from .integrator import PHASES, PhaseTimer, StepInfo, advance
 from .memory import keep_freed_memory
+from .methods import Scheme, build_scheme
 from .neighbors import NeighborList, NonFinitePositionError
 from .particles import ALL_KINDS, DUMMY, FLUID, WALL, ParticleState, max_speed
 from .probes import HeightGauge, ProbeRecorder, Sensor
@@ -106,21 +107,9 @@ def spacing_for_count(config: CaseConfig, target: int) -> float:
 
 
 def make_scheme(config: CaseConfig, l0: float) -> Scheme:
-    """Derived constants of a step from the configuration at spacing ``l0``."""
-    num, sol = config.numerics, config.solver
-    h = num.smoothing_length * l0
-    return Scheme(
-        dim=config.dimension, l0=l0, rho0=config.physics.density,
-        gravity=tuple(config.physics.gravity), viscosity=config.physics.viscosity,
-        source=num.source, laplacian=num.laplacian, density_model=num.density_model,
-        gradient=num.gradient, h=h, eta=num.eta * h, re_pnd=num.pnd_radius * l0,
-        re_lap=num.laplacian_radius * l0, beta=num.surface_threshold, collision=num.collision,
-        collision_distance=num.collision_distance * l0, restitution=num.restitution,
-        compressibility=num.compressibility, relaxation=num.pnd_relaxation,
-        clip_negative_pressure=num.clip_negative_pressure, skin=num.neighbor_skin * l0,
-        solver=sol.method, preconditioner=sol.preconditioner, rtol=sol.rtol,
-        max_iterations=sol.max_iterations,
-    )
+    """The scheme (components and derived constants) of ``config`` at spacing ``l0``."""
+    return build_scheme(config.dimension, l0, config.physics.model_dump(),
+                        config.numerics.model_dump(), config.solver.model_dump())
 
 
 def resolve_config(config: CaseConfig) -> CaseConfig:
@@ -157,8 +146,8 @@ class Simulation:
         self.domain_lower, self.domain_upper = self.config.domain_box()
         probes = self.config.probes
         self.probes = ProbeRecorder(
-            [p.name for p in probes], [p.position for p in probes], self.scheme.h,
-            self.scheme.alpha, l0,
+            [p.name for p in probes], [p.position for p in probes], self.scheme.lattice.h,
+            self.scheme.lattice.alpha, l0,
             [None if p.sensor_size is None or p.sensor_normal is None
              else Sensor(p.sensor_size, p.sensor_normal)
              for p in probes],
@@ -180,7 +169,7 @@ class Simulation:
                                         (self.domain_lower - margin, self.domain_upper + margin),
                                         self.scheme.sub_radii)
         #: The PPE solver, which keeps its AMG hierarchy from step to step.
-        self.solver = make_solver(self.scheme)
+        self.solver = self.scheme.solver.build()
         self.initial_counts = {
             "fluid": self.state.count(FLUID), "wall": self.state.count(WALL),
             "dummy": self.state.count(DUMMY),
@@ -487,9 +476,9 @@ class Simulation:
             "case": self.config.name,
             "mpsflow_version": __version__,
             "python": platform.python_version(),
-            "source": self.scheme.source,
+            "source": self.scheme.source.name,
             "spacing": self.spacing,
-            "dimension": self.scheme.dim,
+            "dimension": self.scheme.lattice.dim,
             "particles_initial": self.initial_counts,
             "particles_final": {"fluid": self.state.count(FLUID), "total": self.state.n},
             "particles_lost": self.lost,

@@ -1,21 +1,26 @@
-"""The pressure Poisson equation: source terms, matrix assembly and linear solvers."""
+"""The pressure Poisson equation: matrix assembly and linear solvers."""
 
-from .csr import CSRArrays
-from .ppe import PPESystem, assemble_ppe
-from .solvers import PRECONDITIONERS, SOLVERS, PPESolver, SolveResult, solve_ppe
-from .sources import SOURCE_TERMS, SourceContext, SourceTerm, source_names
+from .ppe import CSRArrays, LaplacianCoefficients, PPESystem, assemble_ppe
+from .solvers import (
+    PRECONDITIONERS,
+    SOLVERS,
+    LinearSolver,
+    Preconditioner,
+    SolverChoice,
+    SolveResult,
+    solve_ppe,
+)
 
 __all__ = [
     "CSRArrays",
-    "PPESolver",
+    "LaplacianCoefficients",
+    "LinearSolver",
     "PPESystem",
     "PRECONDITIONERS",
+    "Preconditioner",
     "SOLVERS",
-    "SOURCE_TERMS",
     "SolveResult",
-    "SourceContext",
-    "SourceTerm",
+    "SolverChoice",
     "assemble_ppe",
     "solve_ppe",
-    "source_names",
 ]

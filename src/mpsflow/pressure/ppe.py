@@ -1,7 +1,7 @@
 """Assembly of the pressure Poisson equation as a CSR matrix (equations.md section 7).
 
 Unknowns are the fluid and wall particles that are not free-surface particles
-("inner"); with ``surface_rows=True`` the free-surface particles are kept as
+("inner"); with ``dirichlet_rows=True`` the free-surface particles are kept as
 rows too, each a Dirichlet row d_i p_i = 0 decoupled from the rest (d_i the
 diagonal its Laplacian row would have), so that the system keeps one row per
 non-dummy particle from step to step and a preconditioner built for an earlier
@@ -31,6 +31,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -43,9 +44,23 @@ from ..particles import DUMMY
 from ..rows import squared_distance, unsigned
 from .csr import CSRArrays
 
+#: Laplacian codes of the assembly kernel (:class:`LaplacianCoefficients`).
 LAPLACIAN_SPH: int = 0
 LAPLACIAN_MPS: int = 1
-LAPLACIANS: dict[str, int] = {"sph": LAPLACIAN_SPH, "mps": LAPLACIAN_MPS}
+
+
+class LaplacianCoefficients(NamedTuple):
+    """The Laplacian as the assembly kernel reads it: ``code`` (LAPLACIAN_SPH or
+    LAPLACIAN_MPS) and the parameters of :func:`_pair_coefficient`: h (m),
+    c_sph = V0 alpha_d / h, eta (m), r_e (m) and c_mps = 2d / (lambda n0). A code
+    reads only its own parameters. Made by :mod:`mpsflow.methods.laplacian`."""
+
+    code: int
+    h: float
+    c_sph: float
+    eta: float
+    re: float
+    c_mps: float
 
 
 @njit(cache=True, inline="always")
@@ -316,45 +331,33 @@ def assemble_ppe(
     position: np.ndarray,
     kind: np.ndarray,
     surface: np.ndarray,
-    indptr: np.ndarray,
-    indices: np.ndarray,
+    pairs: tuple[np.ndarray, np.ndarray],
+    laplacian: LaplacianCoefficients,
     *,
-    laplacian: str,
-    h: float,
-    alpha: float,
-    eta: float,
-    volume: float,
-    re_lap: float,
-    n0_lap: float,
-    lambda_lap: float,
-    compressibility_diagonal: float,
-    surface_rows: bool = False,
+    diagonal: float,
+    dirichlet_rows: bool = False,
 ) -> PPESystem:
     """Assemble the PPE matrix of section 7 for the inner (non-surface, non-dummy) particles.
 
-    ``compressibility_diagonal`` is alpha_c rho0 / dt^2 (1/m^2). Clusters of
-    inner particles with no free-surface neighbour have their diagonal
-    doubled, the safeguard of MPS-Basic, so the system stays well posed.
-    ``surface_rows`` adds the surface particles as decoupled Dirichlet rows
-    (one row per non-dummy particle; their right-hand side must be 0).
+    ``pairs`` is the CSR neighbour list the Laplacian walks (pairs beyond its reach
+    get a_ij = 0). ``diagonal`` (1/m^2) is added to every row: the compressibility term
+    alpha_c rho0 / dt^2 and any term of the source. Clusters of inner particles with
+    no free-surface neighbour have their diagonal doubled, the safeguard of
+    MPS-Basic, so the system stays well posed. ``dirichlet_rows`` adds the surface
+    particles as decoupled Dirichlet rows (one row per non-dummy particle; their
+    right-hand side must be 0).
     """
-    if laplacian not in LAPLACIANS:
-        raise ValueError(f"unknown laplacian {laplacian!r}; allowed: {', '.join(LAPLACIANS)}")
-    code = LAPLACIANS[laplacian]
-    indptr, indices = unsigned(indptr), unsigned(indices)  # the kernels' index types
-    dim = position.shape[1]
-    c_mps = 2.0 * dim / (lambda_lap * n0_lap)
-    rows, role, slot_ptr, dirichlet_rows = _unknowns(kind, surface, surface_rows, indptr)
+    indptr, indices = unsigned(pairs[0]), unsigned(pairs[1])  # the kernels' index types
+    rows, role, slot_ptr, dirichlet_count = _unknowns(kind, surface, dirichlet_rows, indptr)
     slots = np.empty(slot_ptr[-1])
     counts = np.empty(rows.shape[0], dtype=np.int64)
-    diagonal = np.empty(rows.shape[0])
+    row_diagonal = np.empty(rows.shape[0])
     grounded = np.empty(rows.shape[0], dtype=np.bool_)
-    _pair_coefficients(position, role, rows, indptr, indices, code, h, volume * alpha / h, eta,
-                       re_lap, c_mps, compressibility_diagonal, slot_ptr, slots, counts,
-                       diagonal, grounded)
+    _pair_coefficients(position, role, rows, indptr, indices, *laplacian, diagonal, slot_ptr,
+                       slots, counts, row_diagonal, grounded)
     row_ptr = _row_pointers(counts)
     cols, vals = np.empty(row_ptr[-1], dtype=np.int32), slots
-    _write_rows(role, rows, indptr, indices, slot_ptr, row_ptr, diagonal, cols, vals,
+    _write_rows(role, rows, indptr, indices, slot_ptr, row_ptr, row_diagonal, cols, vals,
                 max(1, min(get_num_threads(), rows.shape[0])))
     vals.resize(row_ptr[-1], refcheck=False)  # in place, shrunk: no second copy
     m = rows.shape[0]
@@ -367,4 +370,4 @@ def assemble_ppe(
             if isolated:
                 diag_index = np.flatnonzero(np.repeat(np.arange(m), counts) == cols)
                 vals[diag_index[floating]] *= 2.0
-    return PPESystem(CSRArrays(row_ptr, cols, vals), rows, isolated, m - dirichlet_rows)
+    return PPESystem(CSRArrays(row_ptr, cols, vals), rows, isolated, m - dirichlet_count)
