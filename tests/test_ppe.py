@@ -22,17 +22,15 @@ from hypothesis import strategies as st
 
 from mpsflow import operators as op
 from mpsflow.kernels import quadratic_alpha
+from mpsflow.methods import LAPLACIANS, SOURCE_TERMS, Lattice, SourceContext
 from mpsflow.neighbors import find_pairs
 from mpsflow.particles import DUMMY, FLUID, WALL
 from mpsflow.pressure import (
     PRECONDITIONERS,
     SOLVERS,
-    SOURCE_TERMS,
-    PPESolver,
-    SourceContext,
+    SolverChoice,
     assemble_ppe,
     solve_ppe,
-    source_names,
 )
 from mpsflow.pressure.amg import (
     BLOCK,
@@ -43,7 +41,7 @@ from mpsflow.pressure.amg import (
 )
 from mpsflow.pressure.coarsening import INTERPOLATION
 from mpsflow.pressure.ichol import IncompleteCholesky
-from mpsflow.pressure.sources import register_source
+from mpsflow.pressure.solvers import AlgebraicMultigrid, ConjugateGradient
 from mpsflow.rows import unsigned
 
 H = 1.3 * L0
@@ -67,13 +65,12 @@ def assemble(pos, kind, surface, laplacian="sph", re_lap=4.0 * L0, comp=COMP, ra
              surface_rows=False):
     dim = pos.shape[1]
     radius = radius or max(2 * H, re_lap) * 1.0001
-    indptr, indices = find_pairs(pos, radius)
-    n0_lap, lam = op.lattice_constants(L0, re_lap, dim)
+    lattice = Lattice(dim=dim, l0=L0, rho0=RHO0, h=H, re_pnd=2.1 * L0, re_lap=re_lap)
+    component = LAPLACIANS[laplacian].from_settings({"eta": ETA / H}, L0, H)
     return assemble_ppe(
-        pos, np.asarray(kind, dtype=np.int8), np.asarray(surface, dtype=bool), indptr, indices,
-        laplacian=laplacian, h=H, alpha=quadratic_alpha(H, dim), eta=ETA, volume=L0**dim,
-        re_lap=re_lap, n0_lap=n0_lap, lambda_lap=lam, compressibility_diagonal=comp,
-        surface_rows=surface_rows,
+        pos, np.asarray(kind, dtype=np.int8), np.asarray(surface, dtype=bool),
+        find_pairs(pos, radius), component.coefficients(lattice), diagonal=comp,
+        dirichlet_rows=surface_rows,
     )
 
 
@@ -597,8 +594,8 @@ def test_solver_zero_rhs_and_bad_names(lattice_ppe):
     m = system.matrix.shape[0]
     result = solve_ppe(system.matrix, np.zeros(m))
     assert result.iterations == 0 and result.converged and np.all(result.x == 0.0)
-    assert set(SOLVERS) == {"cg", "bicgstab", "direct"}
-    assert set(PRECONDITIONERS) == {"jacobi", "ic", "amg", "none"}
+    assert SOLVERS.names() == ("cg", "bicgstab", "direct")
+    assert PRECONDITIONERS.names() == ("jacobi", "ic", "amg", "none")
     with pytest.raises(ValueError):
         solve_ppe(system.matrix, np.ones(m), method="gmres")
     with pytest.raises(ValueError):
@@ -634,30 +631,36 @@ def source_context():
     kind = np.where(row < 2, DUMMY, np.where(row < 4, WALL, FLUID)).astype(np.int8)
     vel = rng.normal(0.0, 0.1, pos.shape)
     vel[kind != FLUID] = 0.0
-    indptr, indices = find_pairs(pos, 2.7 * L0)
-    alpha = quadratic_alpha(H, 2)
-    mass = RHO0 * L0**2
-    rho = op.sph_density(pos, kind, indptr, indices, H, alpha, mass)
+    pairs = find_pairs(pos, 2.7 * L0)
+    lattice = Lattice(dim=2, l0=L0, rho0=RHO0, h=H, re_pnd=2.1 * L0, re_lap=4.0 * L0)
+    assert lattice.alpha == quadratic_alpha(H, 2) and lattice.mass == RHO0 * L0**2
+    rho = op.sph_density(pos, kind, *pairs, H, lattice.alpha, lattice.mass)
     rho[kind == DUMMY] = RHO0  # as the integrator does
-    re = 2.1 * L0
-    n = op.pnd(pos, kind, indptr, indices, re)
-    n0, _ = op.lattice_constants(L0, re, 2)
-    return SourceContext(pos, vel, kind, rho, n, indptr, indices, DT, n0, H, alpha, mass, 0.2)
+    n = op.pnd(pos, kind, *pairs, lattice.re_pnd)
+    return SourceContext(pos, vel, kind, rho, n, pairs, DT, lattice)
+
+
+def source(name):
+    """The registered source term ``name`` with its default options."""
+    cls = SOURCE_TERMS[name]
+    return cls.from_settings({opt.key: opt.default for _, opt in cls.options()}, L0, H)
 
 
 def test_source_registry():
-    assert source_names() == sorted(SOURCE_TERMS)
-    assert {"bdaf", "ddaf", "sdaf", "pnd"} <= set(SOURCE_TERMS)
+    assert SOURCE_TERMS.names()[:4] == ("bdaf", "ddaf", "sdaf", "pnd")
     for name, term in SOURCE_TERMS.items():
-        assert term.name == name and term.reference and term.description
-    with pytest.raises(ValueError):
-        register_source("bdaf", "x", "y")(lambda ctx: ctx.pnd)
+        assert term.name == name and term.citation and term.description
+    with pytest.raises(ValueError, match="registered twice"):
+        SOURCE_TERMS.register(SOURCE_TERMS["bdaf"])
+    with pytest.raises(ValueError, match=r"numerics.source = 'ddf': unknown source term "
+                       r"\(did you mean 'ddaf'\?\); allowed: bdaf, ddaf, sdaf, pnd"):
+        SOURCE_TERMS["ddf"]
 
 
-@pytest.mark.parametrize("name", sorted(SOURCE_TERMS))
+@pytest.mark.parametrize("name", ["bdaf", "ddaf", "sdaf", "pnd"])
 def test_every_source_finite_with_zero_dummies(source_context, name):
     ctx = source_context
-    out = SOURCE_TERMS[name].divergence(ctx)
+    out = source(name).divergence(ctx)
     assert out.shape == (ctx.position.shape[0],)
     assert np.all(np.isfinite(out))
     assert np.all(out[ctx.kind == DUMMY] == 0.0)
@@ -668,12 +671,16 @@ def test_pnd_source_formula(source_context):
     # Section 9 / sources.py: D_i = -gamma (n_i - n0)/(n0 dt), so that
     # b = -(rho0/dt) D = gamma rho0 (n - n0)/(n0 dt^2) (Koshizuka & Oka 1996).
     ctx = source_context
-    out = SOURCE_TERMS["pnd"].divergence(ctx)
+    n0 = op.lattice_constants(L0, 2.1 * L0, 2)[0]
+    assert ctx.lattice.n0 == n0
+    out = source("pnd").divergence(ctx)
     live = ctx.kind != DUMMY
-    expected = -0.2 * (ctx.pnd - ctx.n0) / (ctx.n0 * DT)
+    expected = -0.2 * (ctx.pnd - n0) / (n0 * DT)
     np.testing.assert_allclose(out[live], expected[live], rtol=1e-12)
     # compressed (n > n0) -> negative divergence -> positive b
-    assert np.all(np.sign(out[live]) == -np.sign(ctx.pnd[live] - ctx.n0))
+    assert np.all(np.sign(out[live]) == -np.sign(ctx.pnd[live] - n0))
+    np.testing.assert_allclose(source("pnd").right_hand_side(ctx, out)[live],
+                               0.2 * RHO0 * (ctx.pnd - n0)[live] / (n0 * DT**2), rtol=1e-12)
 
 
 @pytest.mark.parametrize("name, formula", [("bdaf", op.BDAF), ("ddaf", op.DDAF),
@@ -681,15 +688,16 @@ def test_pnd_source_formula(source_context):
 def test_divergence_sources_dispatch(source_context, name, formula):
     # Each divergence source is exactly the operator of section 6 it is named after.
     ctx = source_context
-    out = SOURCE_TERMS[name].divergence(ctx)
-    ref = op.divergence(ctx.position, ctx.velocity, ctx.kind, ctx.density, ctx.indptr,
-                        ctx.indices, ctx.h, ctx.alpha, ctx.mass, formula)
+    lat = ctx.lattice
+    out = source(name).divergence(ctx)
+    ref = op.divergence(ctx.position, ctx.velocity, ctx.kind, ctx.density, *ctx.kernel_pairs,
+                        lat.h, lat.alpha, lat.mass, formula)
     np.testing.assert_array_equal(out, ref)
     # and they differ from each other on this set (so the dispatch test has teeth)
     others = [f for f in (op.BDAF, op.DDAF, op.SDAF) if f != formula]
     for f in others:
-        alt = op.divergence(ctx.position, ctx.velocity, ctx.kind, ctx.density, ctx.indptr,
-                            ctx.indices, ctx.h, ctx.alpha, ctx.mass, f)
+        alt = op.divergence(ctx.position, ctx.velocity, ctx.kind, ctx.density,
+                            *ctx.kernel_pairs, lat.h, lat.alpha, lat.mass, f)
         assert np.abs(alt - ref).max() > 1e-6 * np.abs(ref).max()
 
 
@@ -736,7 +744,7 @@ def test_ppe_solver_rebuilds_when_extra_iterations_add_up_to_a_build(monkeypatch
 
     monkeypatch.setattr(solvers, "solve_ppe", fake_solve)
     monkeypatch.setattr(solvers, "build_hierarchy", fake_build)
-    solver = PPESolver("cg", "amg", rebuild_extra=5, rebuild_growth=10.0)
+    solver = ConjugateGradient(AlgebraicMultigrid(rebuild_extra=5, rebuild_growth=10.0))
     matrix = sp.identity(4, format="csr")
     calls: list[int] = []
     for _ in range(12):
@@ -749,11 +757,11 @@ def test_ppe_solver_rebuilds_when_extra_iterations_add_up_to_a_build(monkeypatch
 
 
 def test_ppe_solver_reuses_amg_hierarchy_and_restores_it(lattice_ppe):
-    # PPESolver keeps one AMG hierarchy over a sequence of slowly changing matrices
+    # The AMG-CG solver keeps one AMG hierarchy over a sequence of slowly changing matrices
     # (each solve still meets rtol), rebuilds it when the size changes or after
     # reuse_steps solves, and load_state(state()) reproduces the next solve bit for bit.
     system, x_exact = lattice_ppe
-    solver = PPESolver("cg", "amg", rtol=1e-10, reuse_steps=5)
+    solver = ConjugateGradient(AlgebraicMultigrid(reuse_steps=5), rtol=1e-10)
     rng = np.random.default_rng(2)
     for _ in range(7):
         scale = sp.diags(1.0 + 0.02 * rng.uniform(size=system.matrix.shape[0]))
@@ -761,19 +769,22 @@ def test_ppe_solver_reuses_amg_hierarchy_and_restores_it(lattice_ppe):
         result = solver.solve(matrix, matrix @ x_exact)
         assert result.converged and result.residual < 1e-10
         assert np.linalg.norm(result.x - x_exact) / np.linalg.norm(x_exact) < 1e-6
-    assert solver.builds == 2  # built at solve 1, rebuilt at solve 6 (reuse_steps = 5)
-    twin = PPESolver("cg", "amg", rtol=1e-10, reuse_steps=5)
+    assert solver.preconditioner.builds == 2  # built at solve 1, rebuilt at solve 6 (reuse 5)
+    twin = ConjugateGradient(AlgebraicMultigrid(reuse_steps=5), rtol=1e-10)
     twin.load_state(solver.state())
-    assert twin.builds == solver.builds
+    assert (twin.preconditioner.builds
+            == solver.preconditioner.builds)
     b = system.matrix @ x_exact
     assert np.array_equal(twin.solve(system.matrix, b).x, solver.solve(system.matrix, b).x)
     smaller = system.matrix[:-3, :-3].tocsr()
     solver.solve(smaller, smaller @ x_exact[:-3])
-    assert solver.builds == 3  # size changed
-    jacobi = PPESolver("cg", "jacobi")
+    assert solver.preconditioner.builds == 3  # size changed
+    jacobi = SolverChoice("cg", "jacobi").build()
     assert jacobi.state() == {} and jacobi.solve(smaller, smaller @ x_exact[:-3]).converged
-    with pytest.raises(ValueError, match="preconditioner"):
-        PPESolver("cg", "ilu")
+    assert solver.wants_dirichlet_rows and not jacobi.wants_dirichlet_rows
+    with pytest.raises(ValueError, match=r"solver.preconditioner = 'ilu': unknown "
+                       r"preconditioner; allowed: jacobi, ic, amg, none"):
+        SolverChoice("cg", "ilu")
 
 
 def test_ppe_solver_keeps_hierarchy_not_matrix_and_reads_legacy_state(lattice_ppe):
@@ -781,7 +792,7 @@ def test_ppe_solver_keeps_hierarchy_not_matrix_and_reads_legacy_state(lattice_pp
     # would double the assembly's peak memory), a restored twin holds the same arrays,
     # and the state of older checkpoints (the matrix) is rebuilt into the same hierarchy.
     system, x_exact = lattice_ppe
-    solver = PPESolver("cg", "amg", rtol=1e-10)
+    solver = ConjugateGradient(AlgebraicMultigrid(), rtol=1e-10)
     matrix = system.matrix.copy()
     solver.solve(matrix, matrix @ x_exact)
     gone = weakref.ref(matrix)
@@ -793,7 +804,7 @@ def test_ppe_solver_keeps_hierarchy_not_matrix_and_reads_legacy_state(lattice_pp
               "indptr": system.matrix.indptr, "shape": np.asarray(system.matrix.shape),
               "age": state["age"]}
     for source in (state, legacy):
-        twin = PPESolver("cg", "amg", rtol=1e-10)
+        twin = ConjugateGradient(AlgebraicMultigrid(), rtol=1e-10)
         twin.load_state(source)
         restored = twin.state()
         assert restored.keys() == state.keys()
@@ -802,10 +813,11 @@ def test_ppe_solver_keeps_hierarchy_not_matrix_and_reads_legacy_state(lattice_pp
         assert list(restored["age"]) == list(state["age"])
     # a hierarchy due for a rebuild is let go at once (a snapshot of the state then
     # holds none while the next one is built)
-    short = PPESolver("cg", "amg", rtol=1e-10, reuse_steps=1)
+    short = ConjugateGradient(AlgebraicMultigrid(reuse_steps=1), rtol=1e-10)
     short.solve(system.matrix, system.matrix @ x_exact)
-    assert short.state() == {} and short.builds == 1
+    assert short.state() == {} and short.preconditioner.builds == 1
     short.solve(system.matrix, system.matrix @ x_exact)
-    assert short.builds == 2
+    assert short.preconditioner.builds == 2
     with pytest.raises(ValueError, match="missing arrays a_ptr"):
-        PPESolver("cg", "amg").load_state({k: v for k, v in state.items() if k != "a_ptr"})
+        SolverChoice("cg", "amg").build().load_state(
+            {k: v for k, v in state.items() if k != "a_ptr"})
