@@ -102,10 +102,8 @@ def _predict(position, velocity, kind, viscous, gravity, viscosity, dt):
 @njit(cache=True, parallel=PARALLEL)
 def _solve_inputs(rows, surface, rhs, pressure):  # noqa: ANN001, ANN202
     """The PPE's right-hand side and warm start on its unknowns ``rows`` (section 8,
-    step 4): the source term and the last pressure, 0 on surface rows (p = 0 there).
-
-    One compiled pass instead of numpy's fancy indexing and two ``where`` (87 us at 20k
-    particles); the same values."""
+    step 4): the source term and the last pressure, 0 on surface rows (p = 0 there),
+    in one compiled pass."""
     m = rows.shape[0]
     b = np.empty(m)
     x0 = np.empty(m)

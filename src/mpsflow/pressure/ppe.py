@@ -23,8 +23,7 @@ place, inserting the diagonal (column indices sorted). The second pass moves the
 entries in place, in contiguous parts of rows run in parallel, and the arrays are
 shrunk to them: no second copy of the matrix on any number of threads (a part's
 first rows, whose entries would land on slots of the part before it not yet read,
-go through a small buffer; 3 % of the entries at 20k particles on two threads).
-Into new arrays instead, two threads held 157 MB more at a million particles.
+go through a small buffer).
 """
 
 from __future__ import annotations
@@ -88,10 +87,7 @@ def _unknowns(kind, surface, surface_rows, indptr):
     ``role`` (each particle's unknown index, or _ROLE_DIRICHLET for a non-dummy surface
     particle, _ROLE_DUMMY for a dummy), the start of each row's coefficient slots in
     :func:`_pair_coefficients` (row r gets one slot more than particle rows[r] has pairs)
-    and the number of surface (Dirichlet) rows. Compiled as one call: the numpy
-    statements it replaces (masks, ``flatnonzero``, fancy-indexed stores, a count) took
-    0.15-0.2 ms at 20k particles inside a step, most of it the interpreter's own work in
-    caches the step's kernels had emptied.
+    and the number of surface (Dirichlet) rows.
     """
     n = kind.shape[0]
     rows = np.empty(n, dtype=np.int64)
@@ -137,8 +133,7 @@ def _pair_coefficients(position, role, rows, indptr, indices, laplacian, h, c_sp
         own_dirichlet = role[i] == _ROLE_DIRICHLET
         # pair p's slot is p + shift, in unsigned (modulo 2^64) arithmetic: a signed
         # cursor would be an index numba wraps around when negative, a select per store
-        # that keeps the loop out of SIMD lanes (measured at 20k particles, one thread:
-        # 2.72 -> 1.40 ms for this pass)
+        # that keeps the loop out of SIMD lanes
         shift = np.uint64(slot_ptr[r] + 1) - np.uint64(indptr[i])
         diag = diag_extra
         boundary = 0.0
@@ -155,15 +150,14 @@ def _pair_coefficients(position, role, rows, indptr, indices, laplacian, h, c_sp
         if own_dirichlet and not diag > 0.0:
             diag = 1.0  # a lone surface particle with no compressibility term
         diagonal[r] = diag
-        # "|", not "or": a jump here kept the pair loop out of SIMD lanes (1.4 -> 2.5 ms)
+        # "|", not "or": a jump here keeps the pair loop out of SIMD lanes
         grounded[r] = (boundary > 0.0) | own_dirichlet
         counts[r] = kept
 
 
 @njit(cache=True)
 def _row_pointers(counts):
-    """CSR row pointers of rows holding ``counts`` entries (a compiled cumulative sum:
-    numpy's, with the zeroed array it fills, took 0.07 ms in the step at 20k)."""
+    """CSR row pointers of rows holding ``counts`` entries (a compiled cumulative sum)."""
     row_ptr = np.empty(counts.shape[0] + 1, dtype=np.int64)
     row_ptr[0] = 0
     for r in range(counts.shape[0]):
@@ -179,8 +173,7 @@ def _write_row(role, i, r, indptr, indices, src, q, diagonal, slots, cols, vals)
     read before anything is written over it.
 
     The cursors are unsigned: numba checks every access through a signed index for a
-    negative, wrap-around value (measured at 20k particles, one thread: this pass
-    1.03 -> 0.74 ms in place, 0.88 -> 0.55 ms in parallel)."""
+    negative, wrap-around value."""
     own_dirichlet = role[i] == _ROLE_DIRICHLET
     diagonal_written = False
     src, q, one = np.uint64(src), np.uint64(q), np.uint64(1)
@@ -257,8 +250,7 @@ def _unclimbed_rows(row_ptr, cols, grounded, position, rows):
     Z-order). Where it is not 0 (a floating cluster, or a row at a local top with no
     grounded neighbour) the breadth-first search (:func:`_floating_rows`) decides. The
     answer never depends on which way is up; only how often the search can be skipped
-    does, and free surfaces lie above the water in the gravity-driven cases. Measured at
-    20k particles, one thread: 0.11-0.13 ms against 0.44-0.70 ms for the search. A NaN
+    does, and free surfaces lie above the water in the gravity-driven cases. A NaN
     height compares false and so leaves the decision to the search.
     """
     m = grounded.shape[0]
