@@ -22,7 +22,10 @@ is set before each step), which measures the thread speed-up the same way.
 
 The baseline copy (imports renamed) is kept in a folder of the system's temporary
 directory named after the baseline's path, so that numba's cache of its kernels
-survives between invocations; only files whose text changed are rewritten.
+survives between invocations; only files whose text changed are rewritten, and the
+cached kernels of either package are cleared when its sources changed
+(:func:`mpsflow.compiled.clear_stale_cache`, as the command line does). Both run with
+:func:`mpsflow.memory.keep_freed_memory`, as under the command line.
 """
 
 from __future__ import annotations
@@ -126,7 +129,14 @@ def main() -> None:
     args = parser.parse_args()
     if args.baseline_src is None:
         args.baseline_src = Path(__file__).resolve().parents[1] / "src"
-    sys.path.insert(0, str(baseline_copy(args.baseline_src)))
+    from mpsflow.compiled import clear_stale_cache
+    from mpsflow.memory import keep_freed_memory
+
+    root = baseline_copy(args.baseline_src)
+    clear_stale_cache()
+    clear_stale_cache(root / BASELINE)
+    keep_freed_memory()
+    sys.path.insert(0, str(root))
     packages = (BASELINE, "mpsflow")
     threads = {BASELINE: args.baseline_threads or args.threads, "mpsflow": args.threads}
     sims = {}

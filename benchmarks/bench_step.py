@@ -24,10 +24,49 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import Any
+
+import numpy as np
 
 from mpsflow import bench
-from mpsflow.io import atomic_write_text
+from mpsflow.io import atomic_path, atomic_write_text
 from mpsflow.pressure import PRECONDITIONERS
+
+
+def scaling_exponent(rows: list[dict[str, Any]]) -> float:
+    """Least-squares slope b of log(time per step) = a + b log(particles) over ``rows``."""
+    n = np.log([r["particles"] for r in rows])
+    t = np.log([r["ms_per_step"] for r in rows])
+    return float(np.polyfit(n, t, 1)[0]) if len(rows) >= 2 else float("nan")
+
+
+def plot_scaling(rows: list[dict[str, Any]], path: Any) -> None:
+    """Log-log plot of the time per step (total and PPE solve) against particles, per thread
+    count, with the fitted exponent of each line, written as PNG to ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 4.2))
+    for threads in sorted({r["threads"] for r in rows}):
+        sel = sorted((r for r in rows if r["threads"] == threads), key=lambda r: r["particles"])
+        n = np.array([r["particles"] for r in sel])
+        ax.loglog(n, [r["ms_per_step"] for r in sel], "o-",
+                  label=f"step, {threads} thread(s): N^{scaling_exponent(sel):.2f}")
+        ax.loglog(n, [r["phase_ms_per_step"]["solve"] for r in sel], "s--", ms=4,
+                  label=f"PPE solve, {threads} thread(s)")
+    n_ref = np.array([min(r["particles"] for r in rows), max(r["particles"] for r in rows)])
+    t0 = min(r["ms_per_step"] for r in rows)
+    ax.loglog(n_ref, t0 * n_ref / n_ref[0], ":", color="gray", label="N^1")
+    ax.set_xlabel("particles N")
+    ax.set_ylabel("time per step (ms)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
 
 
 def main() -> None:
@@ -71,10 +110,10 @@ def main() -> None:
         sel = [r for r in rows if r["threads"] == threads]
         if len(sel) < 2:
             continue
-        print(f"{threads} thread(s): time per step ~ N^{bench.scaling_exponent(sel):.3f} "
+        print(f"{threads} thread(s): time per step ~ N^{scaling_exponent(sel):.3f} "
               f"over N = {sel[0]['particles']}..{sel[-1]['particles']}")
     if args.plot:
-        bench.plot_scaling(rows, args.plot)
+        plot_scaling(rows, args.plot)
     if args.json_path:
         atomic_write_text(args.json_path, json.dumps(
             {"machine": bench.machine(), "settings": overrides, "rows": rows,

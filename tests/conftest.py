@@ -19,9 +19,13 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from mpsflow.compiled import clear_stale_cache
 from mpsflow.kernels import quadratic_alpha
 from mpsflow.neighbors import find_pairs
 from mpsflow.particles import FLUID
+
+# Kernels cached from older sources are compiled afresh (as the command line does).
+clear_stale_cache()
 
 #: Lattice spacing used throughout (m), as in the brief: l0 = 0.01.
 L0: float = 0.01

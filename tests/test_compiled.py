@@ -1,18 +1,27 @@
-"""numba's on-disk cache of mpsflow kernels depends on every mpsflow source (compiled.py).
+"""numba's on-disk cache of mpsflow kernels (compiled.py): stale kernels are cleared on
+request, and importing mpsflow changes nothing in numba or in the C library.
 
 numba keys a cached kernel on its own file only; the kernels inline helpers from other
-files, so a change to a helper alone left stale kernels in the cache (found in the fifth
-performance pass). The stamp of every mpsflow kernel carries the package's source
-fingerprint; other packages' kernels keep numba's own stamp.
+files, so a change to a helper alone would leave stale kernels in the cache.
+:func:`mpsflow.compiled.clear_stale_cache` (called by the command line and by this test
+suite's conftest) deletes them when the package's sources change.
 """
 
 from __future__ import annotations
 
-import importlib.util
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
-from mpsflow import compiled, operators
-from mpsflow.pressure import amg
+from mpsflow import compiled
+
+
+def _python(code: str, *args: str, **env: str) -> str:
+    """stdout of ``code`` run by this interpreter in a new process, with ``env`` added."""
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                          env=dict(os.environ, **env), check=True).stdout
 
 
 def test_fingerprint_changes_with_any_source_file(tmp_path: Path) -> None:
@@ -25,36 +34,71 @@ def test_fingerprint_changes_with_any_source_file(tmp_path: Path) -> None:
     assert compiled.source_fingerprint(tmp_path) != before
 
 
-def test_mpsflow_kernels_carry_the_fingerprint_other_kernels_do_not(tmp_path: Path) -> None:
-    for kernel in (operators.pnd, amg._spmv):
-        stamp = kernel._cache._impl._locator.get_source_stamp()
-        assert stamp[1] == compiled.SOURCE_FINGERPRINT
-    module = tmp_path / "outside.py"
-    module.write_text("from numba import njit\n\n@njit(cache=True)\ndef f(x):\n    return x + 1\n")
-    spec = importlib.util.spec_from_file_location("outside", module)
-    outside = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(outside)
-    stamp = outside.f._cache._impl._locator.get_source_stamp()
-    assert compiled.SOURCE_FINGERPRINT not in (stamp if isinstance(stamp, tuple) else (stamp,))
+_UNTOUCHED = """
+import json, pkgutil, importlib
+from numba.core import caching
+watched = {"save": caching.IndexDataCacheFile.save, "load": caching.IndexDataCacheFile.load,
+           "stamp": caching._SourceFileBackedLocatorMixin.get_source_stamp}
+import mpsflow
+for module in pkgutil.walk_packages(mpsflow.__path__, "mpsflow."):
+    if not module.name.endswith("__main__"):
+        importlib.import_module(module.name)
+from mpsflow import memory, warmup
+warmup.default_run()  # a Simulation built and stepped through the Python API
+now = {"save": caching.IndexDataCacheFile.save, "load": caching.IndexDataCacheFile.load,
+       "stamp": caching._SourceFileBackedLocatorMixin.get_source_stamp}
+print(json.dumps({"numba": [k for k in watched if watched[k] is not now[k]],
+                  "malloc": memory._applied}))
+"""
 
 
-def test_a_second_copy_of_the_package_carries_its_own_fingerprint(tmp_path: Path) -> None:
-    # benchmarks/ab_step.py imports a baseline tree's package beside mpsflow: each copy's
-    # kernels must carry that copy's fingerprint, or one copy's cache entries would be
-    # checked against the other's sources.
-    copy = tmp_path / "mpsflow_copy"
-    copy.mkdir()
-    (copy / "compiled.py").write_text((compiled.PACKAGE_DIR / "compiled.py").read_text())
-    (copy / "kernel.py").write_text(
-        "from numba import njit\n\n@njit(cache=True)\ndef f(x):\n    return x + 2\n")
-    modules = {}
-    for name in ("compiled", "kernel"):
-        spec = importlib.util.spec_from_file_location(f"mpsflow_copy_{name}", copy / f"{name}.py")
-        modules[name] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(modules[name])
-    copy_fingerprint = modules["compiled"].SOURCE_FINGERPRINT
-    assert copy_fingerprint != compiled.SOURCE_FINGERPRINT
-    stamp = modules["kernel"].f._cache._impl._locator.get_source_stamp()
-    assert stamp[1] == copy_fingerprint
-    stamp = operators.pnd._cache._impl._locator.get_source_stamp()
-    assert stamp[1] == compiled.SOURCE_FINGERPRINT
+def test_importing_and_running_mpsflow_changes_nothing_in_numba_or_malloc() -> None:
+    report = json.loads(_python(_UNTOUCHED, MPSFLOW_COMPILE_WORKER="0").strip().splitlines()[-1])
+    assert report == {"numba": [], "malloc": None}
+
+
+_HELPER = "from numba import njit\n\n@njit(inline='always')\ndef h(x):\n    return x + {}\n"
+_KERNEL = "from numba import njit\n\nfrom .helper import h\n\n@njit(cache=True)\n" \
+          "def k(x):\n    return h(x)\n"
+_CALL = "import sys; sys.path.insert(0, sys.argv[1]); from pkg.kernel import k; print(k(1))"
+_CLEAR = "import sys; from pathlib import Path; from mpsflow.compiled import clear_stale_cache; " \
+         "print(clear_stale_cache(Path(sys.argv[1]) / 'pkg'))"
+
+
+def test_a_kernel_whose_helper_changed_is_compiled_afresh_after_clearing(tmp_path: Path) -> None:
+    package = tmp_path / "pkg"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "helper.py").write_text(_HELPER.format(1))
+    (package / "kernel.py").write_text(_KERNEL)
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    root = str(tmp_path)
+    assert _python(_CALL, root, **env).strip() == "2"  # compiled and cached
+    (package / "helper.py").write_text(_HELPER.format(2))
+    # numba's own check: kernel.py is unchanged, so the cached kernel (old helper) loads
+    assert _python(_CALL, root, **env).strip() == "2", "numba now tracks inlined helpers"
+    assert int(_python(_CLEAR, root, **env)) == 2  # the kernel's index and data file
+    assert _python(_CALL, root, **env).strip() == "3"
+    assert int(_python(_CLEAR, root, **env)) == 0  # sources unchanged since: nothing to do
+
+
+def test_clearing_deletes_only_the_packages_cache_files(tmp_path: Path) -> None:
+    package = tmp_path / "pkg"
+    package.mkdir()
+    (package / "alpha.py").write_text("x = 1\n")
+    folder = compiled.cache_folder(package)
+    assert folder is not None
+    folder.mkdir(parents=True, exist_ok=True)
+    ours = ["alpha.f-3.py312.nbi", "alpha.f-3.py312.1.nbc"]
+    others = ["beta.g-1.py312.nbi", "beta.g-1.py312.1.nbc", "alpha.cpython-312.pyc"]
+    for name in ours + others:
+        (folder / name).write_bytes(b"")
+    assert compiled.clear_stale_cache(package) == 2
+    assert sorted(p.name for p in folder.iterdir() if p.name in ours + others) == sorted(others)
+    assert (folder / compiled.FINGERPRINT_NAME).read_text() == \
+        compiled.source_fingerprint(package)
+    for name in ours:
+        (folder / name).write_bytes(b"")
+    assert compiled.clear_stale_cache(package) == 0  # the same sources: kept
+    (package / "alpha.py").write_text("x = 2\n")
+    assert compiled.clear_stale_cache(package) == 2

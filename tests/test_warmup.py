@@ -1,10 +1,10 @@
 """The cold start's background compile (warmup.py) and the cache lock it relies on (compiled.py).
 
 A second process compiles the kernels of a default run from the last one back, while
-the run compiles from the first; numba's cache is shared between them, so its saves
-and loads are locked. Measured with ``benchmarks/startup.py``: 44-52 s cold without
-the worker, 26-29 s with it, on a 2-core AMD EPYC. The slowest test here makes such a
-cold run (about a minute of CPU time on two cores).
+the run compiles from the first; numba's cache is shared between them, so both lock its
+saves and loads (:func:`mpsflow.compiled.install_cache_lock`, which only a process that
+starts or is the worker calls). The slowest test here makes a cold run (about a minute
+of CPU time on two cores; ``benchmarks/startup.py`` times it).
 """
 
 from __future__ import annotations
@@ -98,6 +98,24 @@ def test_worker_is_not_wanted_on_a_warm_cache_or_when_switched_off(monkeypatch) 
     assert warmup.worker_wanted(entries) is False
 
 
+def test_the_lock_is_installed_only_where_a_worker_starts(monkeypatch, numba_cache_class
+                                                          ) -> None:
+    original = numba_cache_class.save
+    monkeypatch.setattr(warmup, "worker_wanted", lambda entries: False)
+    with warmup.compile_worker() as worker:
+        assert worker is None and numba_cache_class.save is original
+
+    class Started:  # stands in for the worker process
+        def poll(self) -> int:
+            return 0
+
+    monkeypatch.setattr(warmup, "worker_wanted", lambda entries: True)
+    monkeypatch.setattr(warmup.subprocess, "Popen", lambda *args, **kwargs: Started())
+    with warmup.compile_worker() as worker:
+        assert isinstance(worker, Started)
+        assert getattr(numba_cache_class.save, "_mpsflow", False)
+
+
 def test_unreadable_signature_list_starts_no_worker(tmp_path: Path) -> None:
     broken = tmp_path / "signatures.json"
     broken.write_text(json.dumps([{"module": "mpsflow.operators", "function": "gone",
@@ -113,9 +131,21 @@ def test_signature_text_round_trips() -> None:
         assert repr(entry.arg_types()) == entry.args
 
 
+@pytest.fixture
+def numba_cache_class(monkeypatch):
+    """numba's cache-file class, its save and load restored after the test."""
+    for name in ("save", "load"):
+        monkeypatch.setattr(caching.IndexDataCacheFile, name,
+                            getattr(caching.IndexDataCacheFile, name))
+    return caching.IndexDataCacheFile
+
+
 @pytest.mark.skipif(compiled.fcntl is None, reason="flock needs POSIX")
-def test_cache_saves_wait_for_the_folder_lock(tmp_path: Path) -> None:
-    cache_file = caching.IndexDataCacheFile(str(tmp_path), "kernel", "stamp")
+def test_cache_saves_wait_for_the_folder_lock(tmp_path: Path, numba_cache_class) -> None:
+    assert compiled.install_cache_lock()
+    locked = numba_cache_class.save
+    assert compiled.install_cache_lock() and numba_cache_class.save is locked  # once only
+    cache_file = numba_cache_class(str(tmp_path), "kernel", "stamp")
     saver = threading.Thread(target=cache_file.save, args=("key", ("machine", "code")))
     with compiled.cache_folder_lock(str(tmp_path)):
         saver.start()

@@ -103,9 +103,14 @@ def bench_step(size: int, steps: int = 40, warmup: int = 5, case: str = "dam-bre
 
 
 def _child(threads: int, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """:func:`bench_step` in the spawned process, set up as the command line sets up its
+    own (``threads`` numba threads, :func:`~mpsflow.memory.keep_freed_memory`)."""
     import numba
 
+    from .memory import keep_freed_memory
+
     numba.set_num_threads(threads)
+    keep_freed_memory()
     return bench_step(**kwargs)
 
 
@@ -231,44 +236,3 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
                  f"{r['bytes_per_particle']:,.0f}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
-
-
-def scaling_exponent(rows: list[dict[str, Any]]) -> float:
-    """Least-squares slope b of log(time per step) = a + b log(particles) over ``rows``."""
-    import numpy as np
-
-    n = np.log([r["particles"] for r in rows])
-    t = np.log([r["ms_per_step"] for r in rows])
-    return float(np.polyfit(n, t, 1)[0]) if len(rows) >= 2 else float("nan")
-
-
-def plot_scaling(rows: list[dict[str, Any]], path: Any) -> None:
-    """Log-log plot of the time per step (total and PPE solve) against particles, per thread
-    count, with the fitted exponent of each line, written as PNG to ``path``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from .io import atomic_path
-
-    fig, ax = plt.subplots(figsize=(6.0, 4.2))
-    for threads in sorted({r["threads"] for r in rows}):
-        sel = sorted((r for r in rows if r["threads"] == threads), key=lambda r: r["particles"])
-        n = np.array([r["particles"] for r in sel])
-        ax.loglog(n, [r["ms_per_step"] for r in sel], "o-",
-                  label=f"step, {threads} thread(s): N^{scaling_exponent(sel):.2f}")
-        ax.loglog(n, [r["phase_ms_per_step"]["solve"] for r in sel], "s--", ms=4,
-                  label=f"PPE solve, {threads} thread(s)")
-    n_ref = np.array([min(r["particles"] for r in rows), max(r["particles"] for r in rows)])
-    t0 = min(r["ms_per_step"] for r in rows)
-    ax.loglog(n_ref, t0 * n_ref / n_ref[0], ":", color="gray", label="N^1")
-    ax.set_xlabel("particles N")
-    ax.set_ylabel("time per step (ms)")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)

@@ -26,6 +26,7 @@ from rich.table import Table
 
 from . import __version__
 from .cases import CASES, case_config
+from .compiled import clear_stale_cache
 from .config import (
     ConfigError,
     apply_overrides,
@@ -35,6 +36,7 @@ from .config import (
     validate_config,
 )
 from .integrator import PHASES
+from .memory import keep_freed_memory
 from .output import RUN_MARKERS
 from .output import logger as run_logger
 from .methods import REGISTRIES, SOURCE_TERMS
@@ -162,6 +164,9 @@ def _print_summary(result: RunResult) -> None:
 @click.version_option(__version__, prog_name="mpsflow")
 def main() -> None:
     """mpsflow: MPS simulation of incompressible free-surface flow."""
+    # The process-wide settings of the command line, which importing mpsflow leaves alone:
+    clear_stale_cache()  # kernels cached from older sources are compiled afresh
+    keep_freed_memory()  # the steps' large arrays reuse freed memory (mpsflow.memory)
 
 
 @main.command()

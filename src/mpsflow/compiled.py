@@ -1,4 +1,4 @@
-"""Compilation options shared by the compiled (numba) loops, and their on-disk cache.
+"""Compilation options shared by the compiled (numba) loops, and care of their on-disk cache.
 
 :data:`FASTMATH` lets LLVM reassociate floating-point sums and fuse multiply-adds
 (``reassoc``, ``contract``), so that a sum over a particle's neighbours or over a
@@ -9,15 +9,23 @@ zeros are kept. A row's sum still has one fixed order for a given machine, so
 results stay independent of the thread count; they change by round-off
 (a few 1e-16 relative) against a term-by-term sum.
 
-Measured on the flowing 20k dam break (one thread): PPE matrix-vector product
-0.27 -> 0.21 ms; viscous Laplacian 4.05 -> 2.26 ms (1.67 ms with
-:func:`mpsflow.neighbors.pair_difference`'s dimension tests).
-"""
+numba's on-disk cache needs two kinds of care, each an explicit call (importing
+mpsflow changes nothing in numba):
 
+* :func:`clear_stale_cache` deletes the cached mpsflow kernels when any mpsflow source
+  has changed since they were cached. numba checks a cached kernel against its own
+  file only, but the kernels inline helpers from other files (:mod:`mpsflow.rows`, the
+  kernel functions, the sweeps' row loops). The command line calls it before every
+  command, and the test suite before its first test.
+* :func:`install_cache_lock` serialises numba's cache saves and loads between
+  processes. :func:`mpsflow.warmup.compile_worker` calls it when it starts its second
+  compiling process, and that process calls it too.
+"""
 from __future__ import annotations
 
 import contextlib
 import hashlib
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -36,13 +44,20 @@ FASTMATH: set[str] = {"reassoc", "contract"}  # numba takes a set (not a frozens
 #: in threads, and nothing else is rewritten. With ``parallel=True`` numba also turns
 #: each array expression (``np.zeros(n)``, ``a * b``) into a parallel loop of its own,
 #: compiled as a separate threaded function, and tries to fuse neighbouring loops; the
-#: kernels' work is all in their ``prange`` loops. Measured on a cold two-step dam-break
-#: run (alternated, 2-core EPYC): 99 -> 94 compilations, 50.1 / 47.7 -> 47.0 / 44.2 s.
+#: kernels' work is all in their ``prange`` loops, and fewer functions compile on a cold
+#: start.
 PARALLEL: ParallelOptions = ParallelOptions({
     "prange": True, "comprehension": False, "reduction": False, "inplace_binop": False,
     "setitem": False, "numpy": False, "stencil": False, "fusion": False})
 
 PACKAGE_DIR: Path = Path(__file__).resolve().parent
+
+#: Name of the file, in each numba cache folder of mpsflow kernels, that holds the
+#: fingerprint of the sources those kernels were compiled from.
+FINGERPRINT_NAME: str = "mpsflow-sources.sha256"
+
+#: Name of the lock file, in each numba cache folder, that serialises its saves and loads.
+CACHE_LOCK_NAME: str = "mpsflow-cache.lock"
 
 
 def source_fingerprint(package_dir: Path = PACKAGE_DIR) -> str:
@@ -54,54 +69,62 @@ def source_fingerprint(package_dir: Path = PACKAGE_DIR) -> str:
     return digest.hexdigest()
 
 
-#: The fingerprint of this installation's sources, computed once at import.
-SOURCE_FINGERPRINT: str = source_fingerprint()
+def cache_folder(source_dir: Path) -> Path | None:
+    """The folder where numba caches the kernels of the modules in ``source_dir``, as
+    numba's own locators find it (``NUMBA_CACHE_DIR``, ``__pycache__`` or the user's
+    cache); None where numba would not cache them or its locators are unknown."""
+    sources = sorted(source_dir.glob("*.py"))
+    locators = getattr(getattr(caching, "CacheImpl", None), "_locator_classes", None)
+    if not sources or locators is None:
+        return None
+    for locator_class in locators:
+        try:
+            locator = locator_class.from_function(source_fingerprint, str(sources[0]))
+        except (OSError, AttributeError, TypeError):
+            continue
+        if locator is not None:
+            return Path(locator.get_cache_path())
+    return None
 
 
-def _install_package_wide_cache_stamp() -> None:
-    """Make numba's on-disk cache of every mpsflow kernel depend on all mpsflow sources.
+def clear_stale_cache(package_dir: Path = PACKAGE_DIR) -> int:
+    """Delete numba's cached kernels of the package if its sources changed since then.
 
-    numba keys a cached kernel on its own source file only, but the kernels inline
-    helpers from other files (``pair_difference``, the kernel functions, the sweeps'
-    row loops). After a change to a helper alone, as a ``git pull`` into an editable
-    install makes, the cache would keep loading kernels compiled against the old
-    helper. Measured in the fifth performance pass: the PPE assembly ran with the
-    previous ``pair_difference`` for an hour, and a study's result differed from a
-    clean build. With the fingerprint in the stamp, any change to any mpsflow source
-    recompiles every mpsflow kernel once. Other packages' kernels are not touched.
-    If numba's internals change, caching falls back to numba's own behaviour.
+    numba keys a cached kernel on its own source file only (modification time and
+    size), but the kernels inline helpers from other files, so after a change to a
+    helper alone (a ``git pull`` into an editable install) the cache would go on loading
+    kernels compiled against the old helper. For each cache folder of the package's
+    modules, this compares :func:`source_fingerprint` with the one recorded there
+    (:data:`FINGERPRINT_NAME`); where they differ, it deletes the folder's index and
+    data files of the package's modules (no other file) and records the new
+    fingerprint. Nothing in numba is changed; the next run compiles the kernels afresh
+    and caches them. Call it before the first kernel runs. Returns the number of files
+    deleted.
 
-    A second copy of the package imported into the same process (as
-    ``benchmarks/ab_step.py`` imports a baseline tree) adds its own folder and
-    fingerprint to the same patch, so each copy's kernels carry their own.
+    A process still running from the older sources can cache a kernel after the
+    clean-up; its kernel files are then stale until the next source change.
     """
-    mixin = getattr(caching, "_SourceFileBackedLocatorMixin", None)
-    installed = getattr(mixin, "get_source_stamp", None)
-    if installed is None:
-        return
-    packages = getattr(installed, "_mpsflow_packages", None)
-    if packages is not None:  # patched by another copy of the package
-        packages[PACKAGE_DIR] = SOURCE_FINGERPRINT
-        return
-    packages = {PACKAGE_DIR: SOURCE_FINGERPRINT}
-
-    def get_source_stamp(self):  # noqa: ANN001, ANN202
-        stamp = installed(self)
-        path = Path(getattr(self, "_py_file", "")).resolve()
-        for folder, fingerprint in packages.items():
-            if path.is_relative_to(folder):
-                return stamp, fingerprint
-        return stamp
-
-    get_source_stamp._mpsflow_packages = packages
-    mixin.get_source_stamp = get_source_stamp
-
-
-_install_package_wide_cache_stamp()
-
-
-#: Name of the lock file, in each numba cache folder, that serialises its saves and loads.
-CACHE_LOCK_NAME: str = "mpsflow-cache.lock"
+    fingerprint = source_fingerprint(package_dir)
+    deleted = 0
+    folders: dict[Path, set[str]] = {}
+    for source_dir in sorted({path.parent for path in package_dir.rglob("*.py")}):
+        folder = cache_folder(source_dir)
+        if folder is not None:
+            folders.setdefault(folder, set()).update(p.stem for p in source_dir.glob("*.py"))
+    for folder, modules in folders.items():
+        record = folder / FINGERPRINT_NAME
+        with contextlib.suppress(OSError):
+            if record.read_text() == fingerprint:
+                continue
+        with contextlib.suppress(OSError), cache_folder_lock(str(folder)):
+            for path in folder.iterdir():
+                if path.suffix in (".nbi", ".nbc") and path.name.split(".", 1)[0] in modules:
+                    path.unlink(missing_ok=True)
+                    deleted += 1
+            partial = record.with_name(f"{record.name}.{os.getpid()}")
+            partial.write_text(fingerprint)
+            partial.replace(record)
+    return deleted
 
 
 @contextlib.contextmanager
@@ -126,7 +149,7 @@ def cache_folder_lock(folder: str) -> Iterator[None]:
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
-def _install_cache_lock() -> None:
+def install_cache_lock() -> bool:
     """Make numba's cache safe when two processes fill one cache folder at once.
 
     numba saves a compiled kernel by reading the function's index file, adding the
@@ -135,15 +158,23 @@ def _install_cache_lock() -> None:
     moment can both pick data file 1: the index then names one signature and the
     file holds the other's machine code. And a load between a save's index and
     data writes reads whatever data file 1 held before, possibly a kernel compiled
-    from older sources (numba leaves stale data files to be overwritten). The
-    background compile of :mod:`mpsflow.warmup` makes two processes fill one cache
-    on every cold start, so every save and load of an index entry with its data
-    file runs under :func:`cache_folder_lock` (microseconds when uncontended).
+    from older sources (numba leaves stale data files to be overwritten). After this
+    call every save and load of an index entry with its data file, in this process,
+    runs under :func:`cache_folder_lock` (microseconds when uncontended); both
+    processes must call it. It changes numba's cache class for the rest of the
+    process (every package's kernels), so only the processes that share a cache
+    with a concurrent compile call it: the background compile of
+    :mod:`mpsflow.warmup` and the run beside it. Idempotent; returns whether the lock
+    is in place (False where numba's internals are not the known ones).
     """
-    cache_file = caching.IndexDataCacheFile
+    cache_file = getattr(caching, "IndexDataCacheFile", None)
+    installed = cache_file is not None
     for name in ("save", "load"):
         original = getattr(cache_file, name, None)
-        if original is None or getattr(original, "_mpsflow", False):
+        if original is None:
+            installed = False
+            continue
+        if getattr(original, "_mpsflow", False):
             continue
 
         def locked(self, *args, _original=original):  # noqa: ANN001, ANN002, ANN202
@@ -152,6 +183,4 @@ def _install_cache_lock() -> None:
 
         locked._mpsflow = True
         setattr(cache_file, name, locked)
-
-
-_install_cache_lock()
+    return installed

@@ -1,24 +1,23 @@
-"""Keeping freed memory in the process between time steps (glibc's malloc, issue 5).
+"""Keeping freed memory in the process between time steps (glibc's malloc; opt-in).
 
 A time step allocates its large arrays afresh: the neighbour sub-lists, the PPE
-assembly's slots and matrix, the solver's vectors. glibc serves every request
-above 32 MB with its own ``mmap`` and gives it back to the operating system when
-it is freed, so the next step's arrays of the same size fault in new pages, each
-one zeroed by the kernel. At a million particles that was 0.34-0.43 s of system
-time per step (1,100-2,100 faults of 2 MB transparent huge pages): the PPE
-assembly took 499 ms in the step against 220 ms alone on a warm heap.
+assembly's slots and matrix, the solver's vectors. glibc serves every request above
+its mmap threshold with its own ``mmap`` and gives it back to the operating system
+when it is freed, so the next step's arrays of the same size fault in new pages, each
+one zeroed by the kernel: system time that grows with the particle count.
+:func:`keep_freed_memory` makes malloc serve large requests from its heap too and never
+trim the heap's top back to the system, so the next step reuses the freed arrays
+without faults. The heap then holds the largest step's arrays (it does not grow from
+step to step). The effect, measured at 20k and 1M particles
+(``benchmarks/keep_freed_memory.py``): docs/performance.md.
 
-:func:`keep_freed_memory` makes malloc serve large requests from its heap too and
-never trim the heap's top back to the system, so freed arrays are reused by the
-next step without faults. Measured at 1M particles, one thread: assembly 499 ->
-186 ms, system time 0.34 s -> 0.002 s per step; peak resident memory 1,794 ->
-1,841 MB over 20 steps (the heap holds the largest step's arrays; it does not grow
-from step to step). At 20k particles the step time does not change measurably.
-
-The setting is process-wide and lasts for the life of the process: memory a run
-has freed stays with the process (it is reused by later allocations, not returned
-to the system). Set the environment variable ``MPSFLOW_KEEP_FREED_MEMORY=0`` to
-leave malloc as it is. Other C libraries than glibc are left alone.
+The setting is process-wide and lasts for the life of the process: memory freed stays
+with the process (reused by later allocations, not returned to the system), for every
+library in it. So importing or running mpsflow does not apply it; the command line
+(``mpsflow``) does, and a Python program that wants it calls :func:`keep_freed_memory`
+once, before its first large run. The environment variable
+``MPSFLOW_KEEP_FREED_MEMORY=0`` makes the call do nothing. Other C libraries than glibc
+are left alone.
 """
 
 from __future__ import annotations

@@ -34,7 +34,6 @@ from . import checkpoint as _checkpoint
 from .config import CaseConfig, ConfigError, apply_overrides, load_toml, to_dict, validate_config
 from .health import DT_MIN_FRACTION, HealthMonitor, SimulationError
 from .integrator import PHASES, PhaseTimer, StepInfo, advance
-from .memory import keep_freed_memory
 from .methods import Scheme, build_scheme
 from .neighbors import NeighborList, NonFinitePositionError
 from .particles import ALL_KINDS, DUMMY, FLUID, WALL, ParticleState, max_speed
@@ -133,7 +132,6 @@ class Simulation:
     """A configured case: particles, scheme, probes, clock and the step loop."""
 
     def __init__(self, config: CaseConfig) -> None:
-        keep_freed_memory()  # the steps' large arrays reuse freed memory (mpsflow.memory)
         #: The fully resolved configuration (explicit spacing and dt_max).
         self.config: CaseConfig = resolve_config(config)
         l0 = self.config.particles.spacing

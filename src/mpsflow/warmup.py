@@ -1,15 +1,15 @@
 """Cold start: a second process compiles the kernels from the other end of the list.
 
 On the first run after installing (or changing) mpsflow, numba compiles some 30
-kernels one after the other, in the order the first time step calls them; that
-takes 40-47 s on a 2-core AMD EPYC (docs/performance.md). numba compiles in one
-thread, so a second core sits idle. :func:`compile_worker` starts a second
+kernels one after the other, in the order the first time step calls them (the
+cold start's time: docs/performance.md). numba compiles in one thread, so a second
+core sits idle. :func:`compile_worker` starts a second
 Python process that compiles the same kernels, with the same argument types,
 from the last one backwards, and saves them to numba's on-disk cache. The run
 itself loads each kernel the worker has already saved instead of compiling it.
 The two meet in the middle; the worker stops at the first kernel it finds in the
-cache. The cache folder's lock (:func:`mpsflow.compiled.cache_folder_lock`)
-keeps the two processes' saves apart.
+cache. Both processes lock numba's cache saves and loads
+(:func:`mpsflow.compiled.install_cache_lock`), which keeps them apart.
 
 The list is :data:`SIGNATURES_FILE`: every kernel that a default ``mpsflow run
 dam-break`` compiles, in the order of its first compilation, with numba's text
@@ -39,7 +39,7 @@ from typing import Any
 
 from numba.core import event, types
 
-from .compiled import PACKAGE_DIR
+from .compiled import PACKAGE_DIR, install_cache_lock
 
 #: The kernels of a default dam-break run, in the order they are first compiled.
 SIGNATURES_FILE: Path = PACKAGE_DIR / "data" / "kernel_signatures.json"
@@ -127,8 +127,10 @@ def compile_worker(path: Path = SIGNATURES_FILE) -> Iterator[subprocess.Popen | 
     """Run the block with a background process compiling the kernels of ``path`` backwards.
 
     Yields the worker process, or ``None`` where none is started (see
-    :func:`worker_wanted`). On leaving the block the worker is stopped if it is
-    still compiling; whatever it saved stays in the cache.
+    :func:`worker_wanted`). Where it starts one, it first locks this process's cache
+    saves and loads (:func:`mpsflow.compiled.install_cache_lock`, for the rest of the
+    process). On leaving the block the worker is stopped if it is still compiling;
+    whatever it saved stays in the cache.
     """
     try:
         entries = load_signatures(path)
@@ -138,6 +140,7 @@ def compile_worker(path: Path = SIGNATURES_FILE) -> Iterator[subprocess.Popen | 
         wanted = False  # an unreadable or stale list only costs the speed-up
     worker = None
     if wanted:
+        install_cache_lock()  # this process and the worker share the cache from now on
         worker = subprocess.Popen(  # noqa: S603 (this interpreter, this module)
             [sys.executable, "-m", "mpsflow.warmup", "compile", str(path)],
             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -191,6 +194,7 @@ def _main(argv: list[str]) -> None:
     command = argv[0] if argv else ""
     path = Path(argv[1]) if len(argv) > 1 else SIGNATURES_FILE
     if command == "compile":
+        install_cache_lock()
         compile_backwards(load_signatures(path))
     elif command == "record":  # on an empty cache, in a new process
         with tempfile.TemporaryDirectory() as cache:

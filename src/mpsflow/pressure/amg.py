@@ -18,8 +18,8 @@ depends on how rows are shared out:
   values from before the sweep (block Jacobi). One forward sweep pre-smooths
   and one backward sweep, its adjoint, post-smooths, so the V-cycle is a
   symmetric positive definite preconditioner and CG stays valid (one sweep
-  each side instead of pyamg's default symmetric pair: 4.7 CG iterations
-  instead of 3.6 at 20k particles, but 10-15 % less solve time);
+  each side, not pyamg's default symmetric pair: a few more CG iterations, each
+  cheaper);
   for a diagonally dominant matrix such as the PPE the hybrid sweep converges
   (M + M^T - A = D - A_offblock is diagonally dominant);
 * dot products add fixed blocks of ``BLOCK`` entries in parallel, then add the
@@ -53,17 +53,13 @@ BLOCK = 512
 #: V-cycle is the preconditioner: single-precision coefficients make it the cycle of a
 #: matrix perturbed by 6e-8 relative, still symmetric positive definite, while CG's own
 #: products and residuals stay in double precision, so the solution's accuracy does
-#: not change. It reads a third fewer bytes per matrix entry. Measured, V-cycle alone
-#: on one thread: 20k flowing dam break 1.40 -> 1.28 ms, 1M particles from rest
-#: 113.8 -> 88.7 ms.
+#: not change. It reads a third fewer bytes per matrix entry.
 PRECONDITIONER_DTYPE = np.float32
 
 #: With more than one thread, coarse levels with at least this many rows run their
 #: sweeps and products in thread-parallel kernels (one kernel call each, some 8
 #: microseconds to start at two threads); smaller ones, and all of them on one thread,
-#: run in the serial coarse cycle. Measured, V-cycle alone at two threads: 20k flowing
-#: system 0.796 -> 0.760 ms, 100k 3.28 -> 2.79 ms, 1M 64.1 -> 47.7 ms; on one thread the
-#: parallel kernels were 2-3 % slower than the serial loops.
+#: run in the serial coarse cycle (on one thread the serial loops are the faster).
 PARALLEL_LEVEL_ROWS = 4096
 
 
@@ -282,9 +278,8 @@ def _fine_arrays(ptr, idx, val):  # noqa: ANN001, ANN202
     """The values of the matrix being solved in :data:`PRECONDITIONER_DTYPE`, and
     :func:`_row_diagonal` of each of its rows, in one pass parallel over rows: each
     row's values are copied and its entries below the diagonal counted in the same
-    loop. Measured at 20k particles, one thread: 430 -> 270 us for a flowing system
-    (the search that stopped at the diagonal jumped out at a different place in
-    every row), 270 -> 260 us from rest."""
+    loop (no search that stops at the diagonal, which would jump out at a different
+    place in every row)."""
     n = ptr.shape[0] - 1
     single = np.empty(val.shape[0], dtype=PRECONDITIONER_DTYPE)
     inv_diag = np.zeros(n)
@@ -323,7 +318,7 @@ def _backward_sweep(ptr, idx, val, row0, inv_diag, b, x, x_old):  # noqa: ANN001
     Row i's update is x_i = x_old_i + (b_i - sum_j a_ij x_j) / a_ii over its whole row,
     each x_j chosen without a jump (the new value for the rows of the block already
     swept, x_old for the others): in a flowing state the block's edge falls at
-    unpredictable places in a row (measured: 0.63 -> 0.41 ms). The V-cycle's
+    unpredictable places in a row. The V-cycle's
     interpolation writes the iterate into ``x_old`` directly, so the sweep needs no copy
     of it (one parallel loop, and one pass over x, fewer).
     """
@@ -410,9 +405,8 @@ class _Workspace:
 
     Left uninitialised: a cycle writes every entry it reads first (the zero-guess sweep
     writes x, the residual r, the restriction the next level's b), so nothing carries
-    from one cycle to the next (zeroing them took 0.07 ms of a 20k step). Made for each
-    solve, not kept with the hierarchy: kept, they raised the peak memory of a 1M-particle
-    run by 80 MB (1,841 -> 1,920 MB)."""
+    from one cycle to the next. Made for each solve, not kept with the hierarchy, so
+    that they do not add to the peak memory of the next step's assembly."""
 
     def __init__(self, hierarchy: Hierarchy) -> None:
         total = int(hierarchy.sizes.sum())
@@ -458,8 +452,8 @@ def _v_cycle(h: Hierarchy, fine: tuple[np.ndarray, ...], rhs: np.ndarray,
     run as thread-parallel kernels called from here; the smaller levels run in one serial
     compiled call (:func:`_coarse_cycle`). Both apply the same row blocks in the same
     order, so where the line falls does not change the result. Compiling the whole
-    cycle would make numba recompile every parallel kernel at its call site (measured:
-    13 s more on a cold start). ``top``, the number of levels run in parallel kernels, is
+    cycle would make numba recompile every parallel kernel at its call site (a longer
+    cold start). ``top``, the number of levels run in parallel kernels, is
     :func:`_parallel_levels` unless the caller computed it once for many cycles.
     """
     xs, bs, rs, scratch = work.xs, work.bs, work.rs, work.scratch

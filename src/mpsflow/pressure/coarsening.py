@@ -17,8 +17,8 @@ restriction R_l = P_l^T, every array in the same order with the same values.
 
 What this saves is pyamg's and scipy's glue around those kernels (an element-wise
 product and a COO round trip that only reorder the strength matrix, copies, index
-checks) and, in the compiled loops, jumps the processor mispredicts (measured: see
-docs/performance.md, eleventh pass). Every output is allocated to its exact size,
+checks) and, in the compiled loops, jumps the processor mispredicts (timings:
+docs/performance.md). Every output is allocated to its exact size,
 counted first, as pyamg and scipy do: the peak memory of a large run stays where it
 was.
 """
@@ -40,10 +40,8 @@ THETA: float = 0.25
 _DOUBLE_MIN: float = float(np.finfo(np.float64).tiny)
 #: pyamg's marks of a coarse (C) point in a splitting.
 _C_NODE = 1
-#: The interpolation, pyamg's "direct": it builds in 38 ms instead of 55 ms ("classical")
-#: at 20k particles with the same iterations on a fresh hierarchy; over 200 flowing
-#: dam-break steps 9.8 instead of 9.6 iterations, 8 builds instead of 10, solve 24.4-24.6
-#: against 26.1-27.0 ms per step (measured with pyamg's own set-up).
+#: The interpolation, pyamg's "direct" (cheaper to build than "classical", with about
+#: the same CG iterations on the PPE; docs/performance.md).
 INTERPOLATION: str = "direct"
 
 
@@ -183,10 +181,9 @@ def _product(a_ptr, a_idx, a_val, b_ptr, b_idx, b_val, n_cols, size):  # noqa: A
     terms a_ij b_jk added into a dense accumulator in the order of A's row and B's rows,
     the row's columns then listed from the last first seen, exact zeros dropped.
 
-    ``size`` is :func:`_product_size` (the outputs are allocated to it, as scipy does:
-    at a million particles a buffer of a guessed size raised the run's peak memory by
-    some 180 MB); where exact zeros were dropped, the outputs are views of shorter
-    length."""
+    ``size`` is :func:`_product_size` (the outputs are allocated to it, as scipy does,
+    not to a guessed size that would raise a large run's peak memory); where exact zeros
+    were dropped, the outputs are views of shorter length."""
     n = a_ptr.shape[0] - 1
     after = np.full(n_cols, -1, dtype=np.int64)
     sums = np.zeros(n_cols)

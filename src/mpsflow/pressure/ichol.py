@@ -3,7 +3,7 @@
 ICCG (conjugate gradients preconditioned by an incomplete Cholesky factor) is the
 PPE solver of many MPS codes. It is offered beside Jacobi and AMG so that users can
 compare against it (issue 5: "solver choice benchmarked: CG + Jacobi / IC / AMG";
-measured in docs/performance.md, fourteenth pass).
+the comparison: docs/performance.md).
 
 For the PPE matrix A (equations.md section 7: symmetric, non-positive
 off-diagonals, diagonally dominant, so an M-matrix) the factor L is lower
