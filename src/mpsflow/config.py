@@ -13,6 +13,7 @@ the field, the value and what is allowed.
 from __future__ import annotations
 
 import difflib
+import functools
 import re
 import tomllib
 from pathlib import Path
@@ -222,6 +223,7 @@ class Numerics(_Model):
         return self
 
 
+@functools.cache
 def _option_adapter(opt: Option) -> TypeAdapter:
     """The validator of a component's option: its type, bounds, finite."""
     return TypeAdapter(Annotated[opt.annotation, Field(strict=opt.annotation is bool,
