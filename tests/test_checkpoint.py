@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -25,9 +26,9 @@ import numpy as np
 import pytest
 
 import mpsflow.cases as cases
-from mpsflow.checkpoint import CHECKPOINT_NAME, FORMAT
+from mpsflow.checkpoint import CHECKPOINT_NAME, FORMAT, checkpoint_config
 from mpsflow.config import ConfigError
-from mpsflow.io import read_checkpoint, read_csv, read_pvd, write_checkpoint
+from mpsflow.io import read_checkpoint, read_csv, read_pvd, write_checkpoint, write_toml
 from mpsflow.simulation import Simulation
 
 #: A dam break coarse enough for about a millisecond per step, long enough for the
@@ -79,8 +80,8 @@ def _steps_keep_their_starting_arrays(sim: Simulation, until) -> None:
         snap = sim.last_good
         assert snap is not None and snap.step == step
         for name, value in before.items():
-            assert np.array_equal(snap.arrays[name], value, equal_nan=True), name
-        assert not np.shares_memory(snap.arrays["position"], sim.state.position)
+            assert np.array_equal(snap.states["state"][name], value, equal_nan=True), name
+        assert not np.shares_memory(snap.states["state"]["position"], sim.state.position)
 
 
 def test_last_good_state_is_the_state_before_the_step() -> None:
@@ -122,7 +123,7 @@ def test_resumed_run_equals_uninterrupted_run_bit_for_bit(tmp_path: Path, one_th
     assert result.status == "completed"
     assert resumed.nlist.builds > builds_at_checkpoint + 3  # rebuilt after the checkpoint
     if preconditioner == "amg":
-        assert resumed.solver.builds == straight.solver.builds > 3
+        assert resumed.solver.preconditioner.builds == straight.solver.preconditioner.builds > 3
     assert resumed.step_count == straight.step_count
     same_state(straight, resumed)
     for name, column in expected.probes.items():
@@ -171,7 +172,7 @@ def test_a_hard_interrupt_leaves_a_consistent_checkpoint(tmp_path: Path, one_thr
         cases.dam_break(**short).run(out_dir=tmp_path / "b", callbacks=[Abort()])
     summary = json.loads((tmp_path / "b" / "summary.json").read_text())
     assert summary["status"] == "interrupted"
-    assert int(read_checkpoint(tmp_path / "b" / CHECKPOINT_NAME)["step"]) == 40
+    assert int(read_checkpoint(tmp_path / "b" / CHECKPOINT_NAME)["clock.step"]) == 40
     assert read_csv(tmp_path / "b" / "steps.csv")["step"].tolist() == list(range(1, 41))
     resumed = Simulation.resume(tmp_path / "b")
     resumed.run()
@@ -200,12 +201,20 @@ def test_checkpoint_file_round_trip(tmp_path: Path) -> None:
     sim.save_checkpoint(tmp_path / "c.npz")
     data = read_checkpoint(tmp_path / "c.npz")
     assert str(data["format"]) == FORMAT
-    assert int(data["step"]) == sim.step_count
+    assert int(data["clock.step"]) == sim.step_count
     assert np.array_equal(data["state.pressure"], sim.state.pressure)  # the PPE warm start
     write_checkpoint(tmp_path / "d.npz", data)
     again = read_checkpoint(tmp_path / "d.npz")
     assert all(np.array_equal(again[k], v) for k, v in data.items())
     assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
+
+
+def saved(path: Path, data: dict, changed: dict, dropped: tuple[str, ...] = ()) -> Path:
+    """``data`` with the entries ``changed`` and without those starting with ``dropped``,
+    written to ``path``."""
+    write_checkpoint(path, {k: v for k, v in {**data, **changed}.items()
+                            if not k.startswith(dropped)})
+    return path
 
 
 def test_checkpoint_formats_read_and_refused(tmp_path: Path) -> None:
@@ -214,26 +223,116 @@ def test_checkpoint_formats_read_and_refused(tmp_path: Path) -> None:
     data = sim.checkpoint_arrays()
     assert any(k.startswith("solver.") for k in data)
 
-    def saved(name: str, changed: dict, dropped: tuple[str, ...] = ()) -> Path:
-        entries = {k: v for k, v in {**data, **changed}.items()
-                   if not k.startswith(dropped)}
-        write_checkpoint(tmp_path / name, entries)
-        return tmp_path / name
-
     # format 1 (before the hierarchy was stored) still reads; without solver entries the
     # hierarchy is built on the next solve
-    old = Simulation.from_checkpoint(saved("v1.npz", {"format": np.array(
+    v2 = read_checkpoint(V2_CHECKPOINT)
+    old = Simulation.from_checkpoint(saved(tmp_path / "v1.npz", v2, {"format": np.array(
         "mpsflow-checkpoint-1")}, ("solver.",)))
     old.step()
-    assert old.step_count == sim.step_count + 1
+    assert old.step_count == int(v2["step"]) + 1
     with pytest.raises(ConfigError, match="format 'mpsflow-checkpoint-9' is not one this "
                        "mpsflow reads .*written by another mpsflow version"):
-        Simulation.from_checkpoint(saved("v9.npz", {"format": np.array("mpsflow-checkpoint-9")}))
+        Simulation.from_checkpoint(saved(tmp_path / "v9.npz", data,
+                                         {"format": np.array("mpsflow-checkpoint-9")}))
     with pytest.raises(ConfigError, match="not an mpsflow checkpoint"):
-        Simulation.from_checkpoint(saved("other.npz", {"format": np.array("something")}))
+        Simulation.from_checkpoint(saved(tmp_path / "other.npz", data,
+                                         {"format": np.array("something")}))
     with pytest.raises(ConfigError, match="incomplete or damaged, cannot restore it "
                        r"\(KeyError: 'nlist.reference'\)"):
-        Simulation.from_checkpoint(saved("cut.npz", {}, ("nlist.reference",)))
+        Simulation.from_checkpoint(saved(tmp_path / "cut.npz", data, {}, ("nlist.reference",)))
+    with pytest.raises(ConfigError, match=r"\(KeyError: 'run'\)"):
+        Simulation.from_checkpoint(saved(tmp_path / "cut2.npz", v2, {}, ("run",)))
+
+
+#: A checkpoint of format 2 written by mpsflow 6b114a7, and the particles and probe
+#: series that version reached continuing it (tests/data/make_checkpoint_v2.py).
+V2_CHECKPOINT = Path(__file__).parent / "data" / "checkpoint_v2.npz"
+V2_CONTINUED = Path(__file__).parent / "data" / "checkpoint_v2_continued.npz"
+
+
+@pytest.mark.parametrize("into_folder", [False, True])
+def test_a_format_2_checkpoint_continues_as_the_version_that_wrote_it(
+        tmp_path: Path, one_thread, into_folder: bool) -> None:
+    expected = np.load(V2_CONTINUED)
+    end = ["time.end_time=0.04"]
+    if into_folder:  # the results writer takes its schedule back too
+        run_dir = tmp_path / "run"
+        (run_dir / "frames").mkdir(parents=True)
+        shutil.copy(V2_CHECKPOINT, run_dir / CHECKPOINT_NAME)
+        write_toml(run_dir / "config.toml", checkpoint_config(read_checkpoint(V2_CHECKPOINT)))
+        sim = Simulation.resume(run_dir, end)
+    else:
+        sim = Simulation.from_checkpoint(V2_CHECKPOINT, end)
+    assert sim.solver.state()  # the stored AMG hierarchy
+    result = sim.run()
+    assert sim.step_count == int(expected["steps"])
+    for name, value in sim.state.arrays().items():
+        assert np.array_equal(value, expected[name]), name
+    for name, column in result.probes.items():
+        assert np.array_equal(column, expected[f"probes.{name}"], equal_nan=True), name
+    if into_folder:
+        steps = read_csv(tmp_path / "run" / "steps.csv")["step"]
+        assert steps.tolist() == list(range(1, sim.step_count + 1))
+        assert str(read_checkpoint(tmp_path / "run" / CHECKPOINT_NAME)["format"]) == FORMAT
+
+
+@pytest.mark.parametrize(("entry", "value", "message"), [
+    ("state.kind", np.zeros(3, dtype=np.int8), r"entry 'state.kind': expected shape \(\d+,\)"),
+    ("state.kind", "text", "entry 'state.kind': expected int8 values, got str"),
+    ("state.position", np.full((2, 2), np.nan), "entry 'state.position': holds NaN"),
+    ("state.ids", -1, "entry 'state.ids': expected shape"),
+    ("clock.step", -3, "entry 'clock.step': holds values below 0"),
+    ("clock.time", np.inf, "entry 'clock.time': holds NaN or infinite values"),
+    ("nlist.reference", np.zeros((4, 3)), r"entry 'nlist.reference': expected shape \(\*, 2\)"),
+    ("probes.rows", np.zeros((2, 3)), r"entry 'probes.rows': expected shape \(\*, \d+\)"),
+    ("health.events", "[{\"kind\": 1}]", "entry 'health.events': unreadable"),
+    ("health.crossed_ids", np.array([1.5]), "entry 'health.crossed_ids': expected int64"),
+    ("stats.wall", -1.0, "entry 'stats.wall': holds values below 0"),
+])
+def test_a_damaged_entry_is_refused_in_one_line_naming_it(
+        tmp_path: Path, entry: str, value, message: str) -> None:
+    sim = cases.hydrostatic(spacing=0.03, end_time=0.002)
+    sim.run()
+    path = saved(tmp_path / "bad.npz", sim.checkpoint_arrays(), {entry: np.asarray(value)})
+    with pytest.raises(ConfigError, match=f"incomplete or damaged, cannot restore it "
+                       f"\\(StateError: {message}") as err:
+        Simulation.from_checkpoint(path)
+    assert "\n" not in str(err.value)
+
+
+def test_a_damaged_writer_entry_is_refused_when_resuming(tmp_path: Path) -> None:
+    cases.hydrostatic(spacing=0.03, end_time=0.002).run(out_dir=tmp_path / "r")
+    path = tmp_path / "r" / CHECKPOINT_NAME
+    data = read_checkpoint(path)
+    names = data["writer.frame_names"].copy()
+    names[-1] = "../../x.vtu"
+    saved(path, data, {"writer.frame_names": names})
+    with pytest.raises(ConfigError, match="cannot resume .entry 'writer.frame_names': holds a "
+                       "name that is no frames/frame_NNNNNN.vtu"):
+        Simulation.resume(tmp_path / "r").run()
+
+
+def test_components_take_back_their_state() -> None:
+    # every component's load_state(state()) leaves it as it was, and the snapshot holds
+    # the probe rows recorded so far without copying them (later rows come after them)
+    sim = cases.dam_break(spacing=0.03, end_time=0.01, output__probe_interval=0.001)
+    sim.run()
+    snap = sim.snapshot()
+    rows = snap.states["probes"]["rows"]
+    before = rows.copy()
+    assert len(rows) == len(sim.probes) > 0
+    sim.run(end_time=0.02)
+    assert len(sim.probes) > len(rows)
+    assert np.array_equal(rows, before, equal_nan=True)
+    assert np.array_equal(sim.probes.state()["rows"][:len(rows)], rows, equal_nan=True)
+    again = cases.dam_break(spacing=0.03, end_time=0.01, output__probe_interval=0.001)
+    for name, component in again.components().items():
+        component.load_state(snap.states[name])
+        state = component.state()
+        assert state.keys() == snap.states[name].keys(), name
+        for key, value in state.items():
+            a, b = np.asarray(value), np.asarray(snap.states[name][key])
+            assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), (name, key)
 
 
 def test_same_configuration_gives_the_same_results() -> None:
@@ -282,7 +381,7 @@ def test_sigterm_writes_a_checkpoint_and_resume_matches_a_straight_run(tmp_path:
     assert lines[0].endswith(f"resume with: mpsflow run --resume {out}")
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted"
-    step = int(read_checkpoint(out / CHECKPOINT_NAME)["step"])
+    step = int(read_checkpoint(out / CHECKPOINT_NAME)["clock.step"])
     assert step == summary["steps"]
     resumed = subprocess.run(cli("run", "--resume", str(out), "--quiet"), env=ENV,
                              capture_output=True, text=True, timeout=300)
@@ -330,7 +429,7 @@ def test_sigkill_at_a_random_moment_leaves_complete_files(tmp_path: Path) -> Non
     assert proc.returncode == -signal.SIGKILL, f"seed {seed}"
     check_complete(out)
     # the folder resumes from its checkpoint and stays consistent
-    t_checkpoint = float(read_checkpoint(out / CHECKPOINT_NAME)["time"])
+    t_checkpoint = float(read_checkpoint(out / CHECKPOINT_NAME)["clock.time"])
     resumed = subprocess.run(
         cli("run", "--resume", str(out), "--set", f"time.end_time={t_checkpoint + 0.01!r}",
             "--quiet"), env=ENV, capture_output=True, text=True, timeout=300)

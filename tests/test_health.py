@@ -61,7 +61,7 @@ def check_saved(out: Path, message: str, kind: str, last_good_step: int) -> dict
     fatal = [e for e in summary["health_events"] if e["fatal"]]
     assert [e["kind"] for e in fatal] == [kind]
     data = read_checkpoint(out / CHECKPOINT_NAME)
-    assert int(data["step"]) == last_good_step
+    assert int(data["clock.step"]) == last_good_step
     for name in ("state.position", "state.velocity", "state.pressure"):
         assert np.isfinite(data[name]).all()
     steps = read_csv(out / "steps.csv")

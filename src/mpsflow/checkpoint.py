@@ -1,117 +1,87 @@
-"""Checkpoints: everything a :class:`~mpsflow.simulation.Simulation` needs to continue a run.
+"""Checkpoints: the states of a run's components, merged by name into one flat mapping.
 
-A checkpoint is a flat mapping of names to numpy arrays (saved as one NPZ file by
-:func:`mpsflow.io.write_checkpoint`):
+A checkpoint maps names to numpy arrays (saved as one NPZ file by
+:func:`mpsflow.io.write_checkpoint`): ``format`` (:data:`FORMAT`), ``config`` (the
+resolved configuration, JSON text) and, for every component (a
+:class:`~mpsflow.stateful.Stateful`) and every entry of its state,
+``<component>.<entry>``. A simulation's components are
 
-===================== =================================================================
-key                    content
-===================== =================================================================
-``format``             :data:`FORMAT`
-``config``             the resolved configuration (JSON text)
-``state.<field>``      every :class:`~mpsflow.particles.ParticleState` array (position,
-                       velocity, kind, pressure (the PPE warm start), ids, pnd, density,
-                       divergence, source, surface)
-``time``, ``step``     simulated time (s) and step count
-``lost``               fluid particles removed so far
-``next_probe``         the next probe time (s)
-``probe_rows``         the probe series recorded so far (rows x columns)
-``nlist.reference``    positions the neighbour list was last built from
-``solver.*``           the PPE solver's AMG hierarchy (its arrays, :class:`~mpsflow.pressure.
-                       amg.Hierarchy`) and its age (absent for the other preconditioners;
-                       checkpoints of earlier versions hold the matrix it was built from)
-``run``                run statistics, phase times, initial counts, health monitor state
-                       (JSON text)
-``writer.*``           the results writer's own schedule (frames, step table)
-===================== =================================================================
+============ ==================================================================
+component     entries
+============ ==================================================================
+``state``     the particles' arrays (position, velocity, kind, pressure (the PPE
+              warm start), ids, pnd, density, divergence, source, surface)
+``clock``     simulated time, step count, fluid particles lost, next probe time
+``nlist``     the positions the neighbour list was last built from, its build count
+``solver``    the PPE solver's AMG hierarchy and its age (none for the other
+              preconditioners)
+``probes``    the probe series recorded so far (rows x columns)
+``health``    the health monitor's events and counters
+``stats``     run statistics and wall time per phase
+``writer``    the results writer's schedule (frames, step table), when it wrote one
+============ ==================================================================
 
-The neighbour list is rebuilt from ``nlist.reference`` on restore, so a resumed run
-meets exactly the pair lists of an uninterrupted one, and the AMG hierarchy is the
-stored one: the run continues bit for bit.
-
-This module only builds and reads mappings; it writes no files.
+Restoring gives every component its own entries back (:func:`restore`); a component
+checks what it takes (:func:`mpsflow.stateful.entry`), and an entry that does not fit
+stops the restore with one line naming it. This module knows the components by name
+only; it imports no other mpsflow module but :mod:`mpsflow.stateful` and writes no files.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-from .config import to_dict
-from .neighbors import NeighborList
-from .particles import ParticleState
+from .stateful import Entry, StateError, Stateful
 
-if TYPE_CHECKING:
-    from .simulation import Simulation
-
-#: Format tag stored in every checkpoint. Format 2 stores the PPE solver's AMG hierarchy
-#: under ``solver.*``; an mpsflow that reads only format 1 stops on the tag with a one-line
-#: error instead of failing on the missing matrix.
-FORMAT: str = "mpsflow-checkpoint-2"
-#: The formats this version reads: its own, and format 1, whose ``solver.*`` entries are
-#: the matrix the hierarchy was built from (the hierarchy is rebuilt from it).
-READABLE_FORMATS: tuple[str, ...] = (FORMAT, "mpsflow-checkpoint-1")
+#: Format tag stored in every checkpoint. Format 3 names every entry
+#: ``<component>.<entry>``.
+FORMAT: str = "mpsflow-checkpoint-3"
+#: The formats this version reads: its own, and formats 2 and 1, whose entries
+#: :func:`upgrade` renames (format 1 stores the matrix the AMG hierarchy was built from,
+#: which the solver rebuilds it from).
+READABLE_FORMATS: tuple[str, ...] = (FORMAT, "mpsflow-checkpoint-2", "mpsflow-checkpoint-1")
 #: The prefix of every format tag.
 _FORMAT_PREFIX: str = "mpsflow-checkpoint-"
 #: File name of the checkpoint in a results folder.
 CHECKPOINT_NAME: str = "checkpoint.npz"
+#: Entries of formats 1 and 2 that format 3 keeps under another name.
+_RENAMED: dict[str, str] = {"time": "clock.time", "step": "clock.step", "lost": "clock.lost",
+                            "next_probe": "clock.next_probe", "probe_rows": "probes.rows"}
 
 
-@dataclass
+@dataclass(frozen=True)
 class Snapshot:
-    """A simulation between two steps (the "last good state"), recorded without copying.
+    """The states of a run's components between two steps, recorded without copying.
 
-    It holds the state's arrays themselves: a step never writes into the arrays of the
-    state it starts from (:func:`~mpsflow.integrator.advance` puts new ones in their
-    place; sorting and removing particles make new ones too), so they stay the state
-    before the step (tested). Copying them took 0.2 ms of a 20k-particle step (cold
-    caches) and held 78 MB more at a million particles.
+    ``states`` maps each component's name to its :meth:`~mpsflow.stateful.Stateful.state`;
+    ``step`` and ``time`` say when it was taken. A component never writes into the
+    arrays it handed out, so the snapshot stays the state it was taken from.
     """
 
-    arrays: dict[str, np.ndarray]
-    time: float
     step: int
-    lost: int
-    next_probe: float | None
-    probe_rows: int
-    run: dict[str, Any]
-    reference: np.ndarray
-    builds: int
-    solver: dict[str, np.ndarray]
+    time: float
+    states: dict[str, Mapping[str, Entry]]
 
     @classmethod
-    def capture(cls, sim: Simulation) -> Snapshot:
-        """Record the state of ``sim`` now (arrays held, not copied; probe rows counted)."""
-        return cls(
-            arrays=sim.state.arrays(),
-            time=sim.time, step=sim.step_count, lost=sim.lost, next_probe=sim.next_probe,
-            probe_rows=len(sim.probes), run=sim.run_state(), reference=sim.nlist.reference,
-            builds=sim.nlist.builds, solver=sim.solver.state())
+    def capture(cls, components: Mapping[str, Stateful], step: int, time: float) -> Snapshot:
+        """Record the state of every component now (arrays held, not copied)."""
+        return cls(step, time, {name: c.state() for name, c in components.items()})
 
 
-def to_arrays(sim: Simulation, snap: Snapshot) -> dict[str, np.ndarray]:
-    """The checkpoint mapping of snapshot ``snap`` of ``sim``."""
-    rows = sim.probes.columns()
-    table = np.column_stack([rows[c].astype(float) for c in sim.probes.column_names])
-    data: dict[str, np.ndarray] = {
-        "format": np.array(FORMAT),
-        "config": np.array(json.dumps(to_dict(sim.config))),
-        "time": np.array(snap.time),
-        "step": np.array(snap.step),
-        "lost": np.array(snap.lost),
-        "next_probe": np.array(np.nan if snap.next_probe is None else snap.next_probe),
-        "probe_rows": table[: snap.probe_rows],
-        "nlist.reference": snap.reference,
-        "nlist.builds": np.array(snap.builds),
-        "run": np.array(json.dumps(snap.run)),
-    }
-    for name, value in snap.solver.items():
-        data[f"solver.{name}"] = value
-    for name, value in snap.arrays.items():
-        data[f"state.{name}"] = value
+def to_arrays(snapshot: Snapshot, config: Mapping[str, Any],
+              extra: Mapping[str, Mapping[str, Entry]] | None = None) -> dict[str, np.ndarray]:
+    """The checkpoint mapping of ``snapshot``, of the resolved configuration ``config``
+    (plain data) and of the states in ``extra`` (by component name)."""
+    data: dict[str, np.ndarray] = {"format": np.array(FORMAT),
+                                   "config": np.array(json.dumps(config))}
+    for name, state in {**snapshot.states, **(extra or {})}.items():
+        for key, value in state.items():
+            data[f"{name}.{key}"] = np.asarray(value)
     return data
 
 
@@ -134,22 +104,66 @@ def check_format(data: Mapping[str, np.ndarray]) -> None:
     raise ValueError(f"not an mpsflow checkpoint (format {tag!r}, expected {readable})")
 
 
-def restore(sim: Simulation, data: Mapping[str, np.ndarray]) -> None:
-    """Put the state stored in ``data`` into ``sim`` (built from the same configuration)."""
+def upgrade(data: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The checkpoint mapping ``data`` of any readable format as one of :data:`FORMAT`.
+
+    Formats 1 and 2 name the clock's and the probes' entries without a component
+    (:data:`_RENAMED`) and keep run statistics, phase times and the health monitor's
+    state in one JSON entry, ``run``; its initial particle counts follow from the
+    configuration and are dropped. Raises ValueError for an unreadable format,
+    :class:`~mpsflow.stateful.StateError` for a damaged ``run`` entry.
+    """
     check_format(data)
-    sim.state = ParticleState(**{k.split(".", 1)[1]: np.asarray(v) for k, v in data.items()
-                                 if k.startswith("state.")})
-    sim.time = float(data["time"])
-    sim.step_count = int(data["step"])
-    sim.lost = int(data["lost"])
-    next_probe = float(data["next_probe"])
-    sim.next_probe = None if np.isnan(next_probe) else next_probe
-    rows = np.asarray(data["probe_rows"], dtype=float)
-    sim.probes.load({c: rows[:, k] for k, c in enumerate(sim.probes.column_names)})
-    sim.load_run_state(json.loads(str(data["run"])))
-    nl = sim.nlist
-    sim.nlist = NeighborList.build(np.asarray(data["nlist.reference"], dtype=np.float64),
-                                   nl.radius, nl.skin, nl.bounds, nl.sub_radii)
-    sim.nlist.builds = int(data["nlist.builds"])
-    sim.solver.load_state({k.split(".", 1)[1]: np.asarray(v) for k, v in data.items()
-                           if k.startswith("solver.")})
+    if str(data["format"]) == FORMAT:
+        return dict(data)
+    new = {_RENAMED.get(k, k): v for k, v in data.items() if k != "run"}
+    new["format"] = np.array(FORMAT)
+    try:
+        run = json.loads(str(data["run"]))
+        health = run["health"]
+        new.update({f"stats.{k}": np.asarray(v) for k, v in run["stats"].items()})
+        new.update({f"stats.phase.{k}": np.asarray(v) for k, v in run["phase_seconds"].items()})
+        new.update({"health.events": np.array(json.dumps(health["events"])),
+                    "health.suppressed": np.array(json.dumps(health["suppressed"])),
+                    "health.unconverged_streak": np.asarray(health["unconverged_streak"]),
+                    "health.crossed_ids": np.asarray(health["crossed_ids"], dtype=np.int64),
+                    "health.crossed_now": np.asarray(health["crossed_now"])})
+    except (KeyError, TypeError, AttributeError, ValueError) as exc:
+        if isinstance(exc, KeyError) and exc.args == ("run",):
+            raise
+        raise StateError("run", f"not the run state of a format-2 checkpoint "
+                         f"({type(exc).__name__}: {exc})") from None
+    return new
+
+
+class Entries(Mapping[str, np.ndarray]):
+    """One component's entries of a checkpoint mapping, by entry name; a missing entry
+    raises KeyError with its full name ``<component>.<entry>``."""
+
+    def __init__(self, component: str, data: Mapping[str, np.ndarray]) -> None:
+        prefix = f"{component}."
+        self.component = component
+        self._entries = {k[len(prefix):]: v for k, v in data.items() if k.startswith(prefix)}
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        try:
+            return self._entries[key]
+        except KeyError:
+            raise KeyError(f"{self.component}.{key}") from None
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+
+def restore(components: Mapping[str, Stateful], data: Mapping[str, np.ndarray]) -> None:
+    """Give every component its entries of the format-3 checkpoint mapping ``data``
+    (:func:`upgrade`). Raises KeyError naming a missing entry and
+    :class:`~mpsflow.stateful.StateError` naming one that does not fit."""
+    for name, component in components.items():
+        try:
+            component.load_state(Entries(name, data))
+        except StateError as exc:
+            raise exc.within(name) from None

@@ -37,9 +37,9 @@ from .config import (
 )
 from .integrator import PHASES
 from .memory import keep_freed_memory
-from .output import RUN_MARKERS
-from .output import logger as run_logger
 from .methods import REGISTRIES, SOURCE_TERMS
+from .output import RUN_MARKERS, results_writer
+from .output import logger as run_logger
 from .simulation import RunResult, Simulation, SimulationError
 from .warmup import compile_worker
 
@@ -211,8 +211,9 @@ def run(case: str | None, settings: tuple[str, ...], out_dir: Path | None, overw
                 console.print(f"{sim.config.name}: {sim.state.n} particles "
                               f"({sim.initial_counts['fluid']} fluid), l0 = {sim.spacing:g} m, "
                               f"source {sim.config.numerics.source}, output {out} {what}".rstrip())
+            writer = results_writer(sim, out, overwrite)
             with _console_log(quiet, verbose), _stop_on_signals(sim):
-                result = sim.run(out_dir=out, callbacks=callbacks, overwrite=overwrite)
+                result = sim.run(writer=writer, callbacks=callbacks)
         except ConfigError as exc:
             _fail(str(exc))
         except SimulationError as exc:

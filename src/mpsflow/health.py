@@ -31,6 +31,8 @@ would.
 
 from __future__ import annotations
 
+import json
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -40,6 +42,7 @@ from numba import njit, prange
 from .compiled import PARALLEL
 from .particles import FLUID, ParticleState
 from .rows import row_components
+from .stateful import Entry, StateError, entry
 
 #: Most events of one kind kept in the list; later ones are only counted.
 MAX_EVENTS_PER_KIND: int = 20
@@ -165,28 +168,37 @@ class HealthMonitor:
         self.unconverged_streak = 0
         self.crossed_ids: set[int] = set()
         self.crossed_now = 0
+        self._saved: dict[str, Entry] | None = None  # the latest state's text and ids
 
     # -- state for checkpoints ------------------------------------------------------
-    def state(self) -> dict[str, Any]:
-        """Everything the monitor accumulated (JSON-serialisable), for a checkpoint."""
-        return {
-            "events": [e.as_dict() for e in self.events],
-            "suppressed": dict(self.suppressed),
-            "unconverged_streak": self.unconverged_streak,
-            "crossed_ids": sorted(self.crossed_ids),
-            "crossed_now": self.crossed_now,
-        }
+    def state(self) -> dict[str, Entry]:
+        """Everything the monitor accumulated: the events and suppressed counts (JSON
+        text), the unconverged streak, the ids ever beyond the walls (sorted) and the
+        count beyond them now. The text and the ids are made again only after they
+        changed (:meth:`_record`, :meth:`_check_walls`), so taking the state before
+        every step costs little."""
+        if self._saved is None:
+            self._saved = {
+                "events": json.dumps([e.as_dict() for e in self.events]),
+                "suppressed": json.dumps(self.suppressed),
+                "crossed_ids": np.array(sorted(self.crossed_ids), dtype=np.int64),
+            }
+        return {**self._saved, "unconverged_streak": self.unconverged_streak,
+                "crossed_now": self.crossed_now}
 
-    def load(self, data: dict[str, Any]) -> None:
-        """Restore what :meth:`state` returned."""
-        self.events = [HealthEvent.from_dict(e) for e in data["events"]]
-        self.suppressed = dict(data["suppressed"])
-        self.unconverged_streak = int(data["unconverged_streak"])
-        self.crossed_ids = {int(i) for i in data["crossed_ids"]}
-        self.crossed_now = int(data["crossed_now"])
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        """Take back what :meth:`state` returned (checked: event records, counts >= 0)."""
+        self.events = _json_entry(state, "events",
+                                  lambda data: [HealthEvent.from_dict(e) for e in data])
+        self.suppressed = _json_entry(state, "suppressed", _counts)
+        self.unconverged_streak = int(entry(state, "unconverged_streak", np.int64, low=0))
+        self.crossed_ids = set(entry(state, "crossed_ids", np.int64, (None,), low=0).tolist())
+        self.crossed_now = int(entry(state, "crossed_now", np.int64, low=0))
+        self._saved = None
 
     # -- events -------------------------------------------------------------------------
     def _record(self, event: HealthEvent) -> HealthEvent:
+        self._saved = None
         same = sum(1 for e in self.events if e.kind == event.kind)
         if event.fatal or same < MAX_EVENTS_PER_KIND:
             self.events.append(event)
@@ -345,6 +357,7 @@ class HealthMonitor:
             return
         first_run = not self.crossed_ids
         self.crossed_ids.update(new)
+        self._saved = None
         if first_run:
             k = ids.index(new[0])
             self._record(HealthEvent(
@@ -365,6 +378,23 @@ class HealthMonitor:
                 "ids": sorted(self.crossed_ids)[:20],
             },
         }
+
+
+def _json_entry(state: Mapping[str, Any], key: str, read: Callable[[Any], Any]) -> Any:
+    """``read`` applied to the JSON text of entry ``key``; StateError if it fails."""
+    text = str(entry(state, key, str))
+    try:
+        return read(json.loads(text))
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise StateError(key, f"unreadable ({type(exc).__name__}: {exc})") from None
+
+
+def _counts(data: dict[str, Any]) -> dict[str, int]:
+    """Counts by event kind (ValueError for a negative one)."""
+    counts = {str(kind): int(n) for kind, n in data.items()}
+    if min(counts.values(), default=0) < 0:
+        raise ValueError("negative count")
+    return counts
 
 
 def _speeds(state: ParticleState) -> np.ndarray:

@@ -23,13 +23,16 @@ lists do not depend on the thread count.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numba import njit, prange
 
 from .compiled import PARALLEL
 from .rows import squared_distance, squared_distance_rows, unsigned
+from .stateful import entry
 
 
 class NonFinitePositionError(ValueError):
@@ -523,3 +526,17 @@ class NeighborList:
         self.reference = position.copy()
         self._filter()
         self.builds += 1
+
+    def state(self) -> dict[str, np.ndarray | int]:
+        """The positions of the last build (not copied: a rebuild copies new ones) and the
+        build count."""
+        return {"reference": self.reference, "builds": self.builds}
+
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        """Search the pairs at the stored reference positions (finite, of this list's
+        dimension) and take the stored build count: the lists of the saved run."""
+        reference = entry(state, "reference", np.float64, (None, self.reference.shape[1]),
+                          finite=True)
+        builds = int(entry(state, "builds", np.int64, low=1))
+        self.rebuild(reference)
+        self.builds = builds

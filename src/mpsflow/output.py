@@ -15,28 +15,33 @@ Layout of ``out_dir``::
 Every file is written atomically, so a killed run leaves complete files only.
 Checkpoints are written every ``output.checkpoint_interval`` of simulated time, at
 the end of the run, when the run is interrupted, and (holding the last good state)
-when a health check stops it.
+when a health check stops it; the writer's own schedule (frames, step table) goes
+into them as the ``writer`` component. The writer reads a simulation through
+:class:`RunView` only: this module does not import :mod:`mpsflow.simulation`.
 """
 
 from __future__ import annotations
 
 import logging
 import platform
+import re
 import time
+from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from . import __version__, io
 from .checkpoint import CHECKPOINT_NAME, Snapshot
-from .config import ConfigError, to_dict
-from .health import SimulationError
-from .particles import FLUID
+from .config import CaseConfig, ConfigError, to_dict
+from .health import HealthMonitor, SimulationError
+from .particles import FLUID, ParticleState
+from .probes import ProbeRecorder
+from .stateful import Entry, StateError, entry
 
 if TYPE_CHECKING:
     from .integrator import StepInfo
-    from .simulation import RunResult, Simulation
 
 #: Columns of steps.csv.
 STEP_COLUMNS: tuple[str, ...] = (
@@ -54,8 +59,59 @@ LOG_NAME: str = "run.log"
 logger = logging.getLogger("mpsflow.run")
 logger.addHandler(logging.NullHandler())
 
+#: The name of every frame in a results folder (``frames/frame_NNNNNN.vtu``).
+_FRAME_NAME = re.compile(r"frames/frame_\d{6}\.vtu")
 
-def kinetic_energy(sim: Simulation) -> float:
+
+class RunView(Protocol):
+    """What a results writer reads of a running simulation
+    (:class:`~mpsflow.simulation.Simulation` is one)."""
+
+    @property
+    def config(self) -> CaseConfig: ...
+    @property
+    def state(self) -> ParticleState: ...
+    @property
+    def scheme(self) -> Any: ...  # the step's scheme: its lattice's particle mass
+    @property
+    def spacing(self) -> float: ...
+    @property
+    def time(self) -> float: ...
+    @property
+    def step_count(self) -> int: ...
+    @property
+    def lost(self) -> int: ...
+    @property
+    def initial_counts(self) -> dict[str, int]: ...
+    @property
+    def health(self) -> HealthMonitor: ...
+    @property
+    def probes(self) -> ProbeRecorder: ...
+    @property
+    def last_good(self) -> Snapshot | None: ...
+    @property
+    def stop_requested(self) -> str | None: ...
+    @property
+    def resume_dir(self) -> Path | None: ...
+    @property
+    def resume_writer_state(self) -> Mapping[str, np.ndarray]: ...
+    def snapshot(self) -> Snapshot: ...
+    def checkpoint_arrays(self, snapshot: Snapshot | None = None,
+                          extra: Mapping[str, Mapping[str, Entry]] | None = None
+                          ) -> dict[str, np.ndarray]: ...
+
+
+class RunOutcome(Protocol):
+    """What a results writer reads of a run's result
+    (:class:`~mpsflow.simulation.RunResult` is one)."""
+
+    @property
+    def summary(self) -> dict[str, Any]: ...
+    @property
+    def status(self) -> str: ...
+
+
+def kinetic_energy(sim: RunView) -> float:
     """Kinetic energy of the fluid, sum 0.5 m |u|^2 (J; per metre of depth in 2D)."""
     v = sim.state.velocity[sim.state.kind == FLUID]
     return 0.5 * sim.scheme.lattice.mass * float(np.einsum("ij,ij->", v, v))
@@ -90,7 +146,7 @@ class RunLog:
         io.atomic_write_text(self.path, "\n".join(self.lines) + "\n")
 
 
-def frame_line(sim: Simulation, frame: int, info: StepInfo | None) -> str:
+def frame_line(sim: RunView, frame: int, info: StepInfo | None) -> str:
     """The per-frame diagnostics line of run.log."""
     solver = (f"dt {info.dt:.4g} s, PPE {info.iterations} it, residual {info.residual:.3g}"
               if info is not None else "initial state")
@@ -99,17 +155,30 @@ def frame_line(sim: Simulation, frame: int, info: StepInfo | None) -> str:
             f"particles {sim.state.n}, lost {sim.lost}")
 
 
+def results_writer(sim: RunView, out_dir: str | Path | None = None, overwrite: bool = False
+                   ) -> ResultsWriter:
+    """The writer of ``sim``'s results into ``out_dir``, by default the folder ``sim``
+    was resumed from; into that folder it continues the run there (its entries of the
+    checkpoint, ``sim.resume_writer_state``). ``overwrite`` lets it replace another run."""
+    target = Path(out_dir) if out_dir is not None else sim.resume_dir
+    if target is None:
+        raise ValueError("no results folder: give out_dir (the simulation was not resumed)")
+    resuming = sim.resume_dir is not None and target.resolve() == sim.resume_dir.resolve()
+    return ResultsWriter(target, overwrite=overwrite,
+                         resume=sim.resume_writer_state if resuming else None)
+
+
 class ResultsWriter:
     """Writes configuration, frames, probes, steps, log, checkpoints and summary into ``out_dir``.
 
-    With ``resume`` (the ``writer.*`` entries of a checkpoint, see
+    With ``resume`` (its entries of a checkpoint, :meth:`state`; see
     :meth:`Simulation.resume <mpsflow.simulation.Simulation.resume>`) the writer continues
     the run already in ``out_dir``: it keeps the frames and step rows up to the
     checkpoint and appends to them.
     """
 
     def __init__(self, out_dir: str | Path, overwrite: bool = False,
-                 resume: dict[str, np.ndarray] | None = None) -> None:
+                 resume: Mapping[str, np.ndarray] | None = None) -> None:
         self.out_dir = Path(out_dir)
         self.overwrite = overwrite
         self.resume = resume
@@ -123,7 +192,7 @@ class ResultsWriter:
         self._committed: tuple[int, int, int, float, float] = (0, 0, 0, 0.0, np.inf)
 
     # -- hooks -------------------------------------------------------------------------
-    def start(self, sim: Simulation) -> None:
+    def start(self, sim: RunView) -> None:
         """Create the folder (refusing one that holds another run) and write frame 0.
 
         When resuming, restore the frame list and step table of the checkpoint instead.
@@ -148,10 +217,10 @@ class ResultsWriter:
         self._events_logged = len(sim.health.events)
         self._commit(sim)
         if self.resume is None:  # replaces the checkpoint of an overwritten run
-            self._write_checkpoint(sim, Snapshot.capture(sim))
+            self._write_checkpoint(sim, sim.snapshot())
         self.log.flush()
 
-    def after_step(self, sim: Simulation, info: StepInfo) -> None:
+    def after_step(self, sim: RunView, info: StepInfo) -> None:
         """Log the step; write a frame (and refresh the CSVs) when a frame time is reached;
         write a checkpoint when a checkpoint time is reached."""
         row = (sim.step_count, sim.time, info.dt, info.iterations, info.residual,
@@ -171,17 +240,17 @@ class ResultsWriter:
         if due:
             if not wrote:
                 self._write_tables(sim)
-            self._write_checkpoint(sim, Snapshot.capture(sim))
+            self._write_checkpoint(sim, sim.snapshot())
             self.log.flush()
 
-    def finish(self, sim: Simulation, result: RunResult) -> None:
+    def finish(self, sim: RunView, result: RunOutcome) -> None:
         """Write the last frame (unless interrupted), the tables, a checkpoint and the summary."""
         self._log_events(sim)
         if result.status == "completed" and (not self.frames or self.frames[-1][0] < sim.time):
             self._write_frame(sim, self._last_info)
         self._commit(sim)
         self._write_tables(sim)
-        self._write_checkpoint(sim, Snapshot.capture(sim))
+        self._write_checkpoint(sim, sim.snapshot())
         s = result.summary
         if result.status == "interrupted":
             self.log.add(f"interrupted ({sim.stop_requested}) at step {sim.step_count}, "
@@ -194,7 +263,7 @@ class ResultsWriter:
         self._write_summary(result)
         self.log.flush()
 
-    def abort(self, sim: Simulation, error: BaseException, result: RunResult) -> None:
+    def abort(self, sim: RunView, error: BaseException, result: RunOutcome) -> None:
         """A health check failed (or a hard interrupt): save the last good state.
 
         Writes a checkpoint of ``sim.last_good`` (the state before the failing step),
@@ -204,7 +273,7 @@ class ResultsWriter:
         snap = sim.last_good
         if not isinstance(error, SimulationError) and self._committed[0] == sim.step_count:
             # a hard interrupt after this writer finished the step: the current state is good
-            snap = Snapshot.capture(sim)
+            snap = sim.snapshot()
         if snap is not None and snap.step == self._committed[0]:
             self._rollback()
             self._write_checkpoint(sim, snap)
@@ -220,7 +289,7 @@ class ResultsWriter:
         self.log.flush()
 
     # -- helpers -------------------------------------------------------------------------
-    def _commit(self, sim: Simulation) -> None:
+    def _commit(self, sim: RunView) -> None:
         """Remember the writer state that belongs to the end of the current step."""
         self._committed = (sim.step_count, len(self.steps["step"]), len(self.frames),
                            self.next_frame, self.next_checkpoint)
@@ -232,32 +301,51 @@ class ResultsWriter:
             del values[rows:]
         del self.frames[frames:]
 
-    def _state_arrays(self) -> dict[str, np.ndarray]:
+    def state(self) -> dict[str, np.ndarray]:
+        """The writer's schedule at the end of the last step it finished: frame times and
+        names, next frame and checkpoint times, the step table (``steps.<column>``)."""
         _, rows, frames, next_frame, next_checkpoint = self._committed
         data = {
-            "writer.frame_times": np.array([t for t, _ in self.frames[:frames]], dtype=float),
-            "writer.frame_names": np.array([n for _, n in self.frames[:frames]], dtype=str),
-            "writer.next_frame": np.array(next_frame),
-            "writer.next_checkpoint": np.array(next_checkpoint),
+            "frame_times": np.array([t for t, _ in self.frames[:frames]], dtype=float),
+            "frame_names": np.array([n for _, n in self.frames[:frames]], dtype=str),
+            "next_frame": np.array(next_frame),
+            "next_checkpoint": np.array(next_checkpoint),
         }
         for name, values in self.steps.items():
-            data[f"writer.steps.{name}"] = np.asarray(values[:rows], dtype=float)
+            data[f"steps.{name}"] = np.asarray(values[:rows], dtype=float)
         return data
 
-    def _restore(self, sim: Simulation) -> None:
-        state = self.resume or {}
-        times = np.asarray(state.get("writer.frame_times", np.zeros(0)), dtype=float)
-        names = [str(n) for n in state.get("writer.frame_names", np.zeros(0, dtype=str))]
+    def _load(self, sim: RunView) -> None:
+        """Take the schedule of ``self.resume`` (what :meth:`state` returned; a checkpoint
+        without it, such as :meth:`~mpsflow.simulation.Simulation.save_checkpoint`'s,
+        starts with no frames and rows), checked: one time per frame name, names of
+        frames in ``frames/``, one length of every step column."""
+        state: dict[str, Any] = {
+            "frame_times": np.zeros(0), "frame_names": np.zeros(0, dtype=str),
+            "next_frame": sim.time, "next_checkpoint": np.inf,
+            **{f"steps.{name}": np.zeros(0) for name in STEP_COLUMNS}, **(self.resume or {})}
+        times = entry(state, "frame_times", np.float64, (None,), low=0.0, finite=True)
+        names = entry(state, "frame_names", str, times.shape).tolist()
+        if not all(_FRAME_NAME.fullmatch(n) for n in names):
+            raise StateError("frame_names", "holds a name that is no frames/frame_NNNNNN.vtu")
         self.frames = list(zip(times.tolist(), names, strict=True))
-        self.next_frame = float(state.get("writer.next_frame", sim.time))
-        self.next_checkpoint = float(state.get("writer.next_checkpoint", np.inf))
+        self.next_frame = float(entry(state, "next_frame", np.float64, finite=True))
+        self.next_checkpoint = float(entry(state, "next_checkpoint", np.float64, low=0.0))
+        rows = entry(state, "steps.step", np.float64, (None,)).shape
+        for name in STEP_COLUMNS:
+            values = entry(state, f"steps.{name}", np.float64, rows)
+            self.steps[name] = (values.astype(np.int64).tolist() if name in _INT_COLUMNS
+                                else values.tolist())
+
+    def _restore(self, sim: RunView) -> None:
+        try:
+            self._load(sim)
+        except StateError as exc:
+            raise ConfigError(f"checkpoint {str(self.out_dir / CHECKPOINT_NAME)!r}: incomplete "
+                              f"or damaged, cannot resume ({exc.within('writer')})") from None
         interval = sim.config.output.checkpoint_interval
         if not np.isfinite(self.next_checkpoint) and interval > 0:
             self.next_checkpoint = sim.time + interval
-        for name in STEP_COLUMNS:
-            values = np.asarray(state.get(f"writer.steps.{name}", np.zeros(0)))
-            self.steps[name] = (values.astype(np.int64).tolist() if name in _INT_COLUMNS
-                                else values.tolist())
         old = self.out_dir / LOG_NAME
         self.log.lines = old.read_text().splitlines() if old.exists() else []
         self.log.add(f"resumed from {CHECKPOINT_NAME} at step {sim.step_count}, "
@@ -276,7 +364,7 @@ class ResultsWriter:
             if frame.name not in kept:
                 frame.unlink()
 
-    def _log_header(self, sim: Simulation) -> None:
+    def _log_header(self, sim: RunView) -> None:
         c = sim.config
         self.log.lines = []
         self.log.add("mpsflow run: " + ", ".join(f"{k} {v}" for k, v in environment().items()))
@@ -293,14 +381,14 @@ class ResultsWriter:
                      f"max_lost_fraction {h.max_lost_fraction}, ppe_unconverged "
                      f"{h.ppe_unconverged} after {h.max_unconverged_steps} steps")
 
-    def _log_events(self, sim: Simulation) -> None:
+    def _log_events(self, sim: RunView) -> None:
         events = sim.health.events
         for event in events[self._events_logged:]:
             if not event.fatal:
                 self.log.add(f"warning ({event.kind}): {event.message}", logging.WARNING)
         self._events_logged = len(events)
 
-    def _maybe_frame(self, sim: Simulation, info: StepInfo) -> bool:
+    def _maybe_frame(self, sim: RunView, info: StepInfo) -> bool:
         interval = sim.config.output.frame_interval
         if interval <= 0.0 or sim.time < self.next_frame - 1e-9 * max(interval, 1.0):
             return False
@@ -311,25 +399,24 @@ class ResultsWriter:
         self.log.flush()
         return True
 
-    def _write_frame(self, sim: Simulation, info: StepInfo | None) -> None:
+    def _write_frame(self, sim: RunView, info: StepInfo | None) -> None:
         name = f"frames/frame_{len(self.frames):06d}.vtu"
         io.write_frame(self.out_dir / name, sim.state, sim.time)
         self.frames.append((sim.time, name))
         io.write_pvd(self.out_dir / "run.pvd", self.frames)
         self.log.add(frame_line(sim, len(self.frames) - 1, info))
 
-    def _write_tables(self, sim: Simulation) -> None:
+    def _write_tables(self, sim: RunView) -> None:
         if sim.probes.active:
             io.write_csv(self.out_dir / "probes.csv", sim.probes.columns())
         io.write_csv(self.out_dir / "steps.csv",
                      {name: np.asarray(values) for name, values in self.steps.items()})
 
-    def _write_checkpoint(self, sim: Simulation, snap: Snapshot) -> None:
-        data = sim.checkpoint_arrays(snap)
-        data.update(self._state_arrays())
-        io.write_checkpoint(self.out_dir / CHECKPOINT_NAME, data)
+    def _write_checkpoint(self, sim: RunView, snap: Snapshot) -> None:
+        io.write_checkpoint(self.out_dir / CHECKPOINT_NAME,
+                            sim.checkpoint_arrays(snap, {"writer": self.state()}))
 
-    def _write_summary(self, result: RunResult, summary: dict | None = None) -> None:
+    def _write_summary(self, result: RunOutcome, summary: dict | None = None) -> None:
         summary = dict(result.summary if summary is None else summary)
         summary["frames"] = len(self.frames)
         if result.status != "completed":

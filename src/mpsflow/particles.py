@@ -14,12 +14,15 @@ survive reordering and the removal of other particles.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numba import njit
 
 from .rows import row_components
+from .stateful import entry
 
 FLUID: int = 0
 WALL: int = 1
@@ -115,6 +118,29 @@ class ParticleState:
             "source": self.source,
             "surface": self.surface,
         }
+
+    def state(self) -> dict[str, np.ndarray]:
+        """The arrays themselves, :meth:`arrays` (a step puts new arrays in their place)."""
+        return self.arrays()
+
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        """Take the arrays of :meth:`state`, checked: one particle count, this state's
+        dimension, the stored dtypes, known kinds, finite motion and pressure."""
+        n = entry(state, "position", np.float64, (None, self.dim)).shape[0]
+        rows, vector = (n,), (n, self.dim)
+        checked = {
+            "position": entry(state, "position", np.float64, vector, finite=True),
+            "velocity": entry(state, "velocity", np.float64, vector, finite=True),
+            "kind": entry(state, "kind", np.int8, rows, low=min(KIND_NAMES),
+                          high=max(KIND_NAMES)),
+            "pressure": entry(state, "pressure", np.float64, rows, finite=True),
+            "ids": entry(state, "ids", np.int64, rows, low=0),
+            "surface": entry(state, "surface", np.bool_, rows),
+        }
+        for name in ("pnd", "density", "divergence", "source"):
+            checked[name] = entry(state, name, np.float64, rows)
+        for name, value in checked.items():
+            setattr(self, name, np.ascontiguousarray(value))
 
     def keep(self, selection: np.ndarray) -> None:
         """Keep the particles picked by ``selection``, in place.

@@ -52,14 +52,16 @@ Everything runs in numba-compiled loops over the particles.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
 
 from .kernels import quadratic_w
 from .particles import DUMMY, FLUID, WALL, ParticleState
+from .stateful import StateError, entry
 
 #: Fields recorded by every probe, in column order.
 PROBE_FIELDS: tuple[str, ...] = ("pressure", "source", "divergence", "pnd")
@@ -223,7 +225,9 @@ class ProbeRecorder:
     """Collects probe and height-gauge time series in memory; :meth:`columns` gives them.
 
     ``sensors`` holds, per probe, a :class:`Sensor` or None (a point probe);
-    ``spacing`` (l0) is needed by sensors and gauges.
+    ``spacing`` (l0) is needed by sensors and gauges. The rows recorded so far are the
+    first rows of a table that grows by doubling; a row once written is never written
+    again, so :meth:`state` hands them out without copying.
     """
 
     def __init__(self, names: Sequence[str], positions: Sequence[Sequence[float]],
@@ -240,7 +244,8 @@ class ProbeRecorder:
                          np.asarray(s.normal, float) / np.linalg.norm(s.normal)
                          for s in self.sensors]
         self.gauges = list(gauges)
-        self._rows: list[list[float]] = []
+        self._table = np.empty((0, len(self.column_names)))
+        self._count = 0
 
     @property
     def active(self) -> bool:
@@ -300,18 +305,33 @@ class ProbeRecorder:
                 average = self.sensor_average(state, k)[0]
             row += list(average) + list(nearest)
         row += [self.height(state, g) for g in self.gauges]
-        self._rows.append(row)
+        if self._count == len(self._table):  # a new table: the rows handed out stay as they are
+            grown = np.empty((max(16, 2 * self._count), self._table.shape[1]))
+            grown[:self._count] = self._table[:self._count]
+            self._table = grown
+        self._table[self._count] = row
+        self._count += 1
 
     def columns(self) -> dict[str, np.ndarray]:
-        """The recorded series as named columns."""
-        data = np.asarray(self._rows, dtype=float).reshape(-1, len(self.column_names))
-        columns = {name: data[:, k] for k, name in enumerate(self.column_names)}
+        """The recorded series as named columns (copies)."""
+        data = self._table[:self._count]
+        columns = {name: data[:, k].copy() for k, name in enumerate(self.column_names)}
         columns["step"] = columns["step"].astype(np.int64)
         return columns
 
-    def load(self, columns: dict[str, np.ndarray]) -> None:
-        """Replace the recorded rows by previously saved columns (for resuming a run)."""
-        self._rows = np.column_stack([columns[c] for c in self.column_names]).tolist()
+    def state(self) -> dict[str, np.ndarray]:
+        """The rows recorded so far (rows x :attr:`column_names`, the step as a float), a
+        view of the table: later rows are written after them."""
+        return {"rows": self._table[:self._count]}
+
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        """Take the rows of :meth:`state` (checked: one column per name, finite time and
+        step); the next row starts a new table, so the given array is never written."""
+        rows = entry(state, "rows", np.float64, (None, len(self.column_names)))
+        if not np.all(np.isfinite(rows[:, :2])):
+            raise StateError("rows", "holds a NaN or infinite time or step")
+        self._table = rows
+        self._count = len(rows)
 
     def __len__(self) -> int:
-        return len(self._rows)
+        return self._count

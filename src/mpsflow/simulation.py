@@ -3,7 +3,9 @@
 Services (results writing, progress display) plug in as callbacks with four
 optional hooks, ``start(sim)``, ``after_step(sim, info)``,
 ``finish(sim, result)`` and ``abort(sim, error, result)`` (a run stopped by a
-health check or a hard interrupt); the loop itself does no I/O. A run returns a
+health check or a hard interrupt); the loop itself does no I/O. The results writer
+is one of them, given to :meth:`Simulation.run` as ``writer`` (or made there from
+``out_dir``, :func:`mpsflow.output.results_writer`). A run returns a
 :class:`RunResult` holding the probe series and a summary, so a notebook user
 needs no files at all::
 
@@ -11,9 +13,14 @@ needs no files at all::
     result = sim.run(end_time=0.5)
     result.probes["A.pressure"]
 
-Every step is watched by a :class:`~mpsflow.health.HealthMonitor`; before each
-step the simulation keeps a :class:`~mpsflow.checkpoint.Snapshot` of itself
-(``last_good``), which a results writer saves when a check stops the run.
+The state of a run lives in its components, each with ``state()`` and
+``load_state()`` (:class:`~mpsflow.stateful.Stateful`): the particles, the
+:class:`Clock`, the neighbour list, the PPE solver, the probes, the health monitor
+and the :class:`RunStats` (:meth:`Simulation.components`); a checkpoint merges their
+states by name (:mod:`mpsflow.checkpoint`). Every step is watched by a
+:class:`~mpsflow.health.HealthMonitor`; before each step the simulation keeps a
+:class:`~mpsflow.checkpoint.Snapshot` of its components (``last_good``, arrays held,
+not copied), which a results writer saves when a check stops the run.
 :meth:`Simulation.request_stop` (called by the CLI's SIGINT/SIGTERM handlers)
 ends a run cleanly after the current step; :meth:`Simulation.resume` continues
 a run from the checkpoint in its results folder.
@@ -23,7 +30,8 @@ from __future__ import annotations
 
 import platform
 import time as _time
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -38,6 +46,7 @@ from .methods import Scheme, build_scheme
 from .neighbors import NeighborList, NonFinitePositionError
 from .particles import ALL_KINDS, DUMMY, FLUID, WALL, ParticleState, max_speed
 from .probes import HeightGauge, ProbeRecorder, Sensor
+from .stateful import Entry, Stateful, entry
 
 #: dt_max default per metre of spacing (equations.md section 15): 0.01 s/m x l0.
 DT_MAX_PER_SPACING: float = 0.01
@@ -157,10 +166,10 @@ class Simulation:
                 f"probes.{k}: the sensor at {p.position} (sensor_normal {p.sensor_normal}) "
                 "covers no particle of a first wall layer; put the position on a wall's inner "
                 "face with sensor_normal pointing into the fluid")
-        self.time = 0.0
-        self.step_count = 0
-        self.lost = 0
-        self.timer = PhaseTimer()
+        #: Simulated time, steps, fluid particles lost, next probe time.
+        self.clock = Clock()
+        #: Run statistics and the wall time per phase of the step.
+        self.stats = RunStats()
         margin = self.scheme.radius + self.scheme.skin
         self.nlist = NeighborList.build(self.state.position, self.scheme.radius,
                                         self.scheme.skin,
@@ -172,7 +181,6 @@ class Simulation:
             "fluid": self.state.count(FLUID), "wall": self.state.count(WALL),
             "dummy": self.state.count(DUMMY),
         }
-        self._stats = _RunStats()
         health = self.config.health
         dt_min = health.dt_min
         if dt_min is None and self.config.time.dt_fixed is None:
@@ -193,8 +201,6 @@ class Simulation:
             max_iterations=self.config.solver.max_iterations,
             initial_fluid=self.initial_counts["fluid"],
             domain=(self.domain_lower, self.domain_upper), tank_bounds=tank_bounds)
-        #: Next simulated time at which the probes record (None: from the current time).
-        self.next_probe: float | None = None
         #: The state before the step in progress (or before the last one): what a
         #: checkpoint saves when a health check stops the run.
         self.last_good: _checkpoint.Snapshot | None = None
@@ -259,11 +265,12 @@ class Simulation:
                 "output.* and health.* may change when resuming")
         sim = cls(resolved)
         try:
-            _checkpoint.restore(sim, data)
+            data = _checkpoint.upgrade(data)
+            _checkpoint.restore(sim.components(), data)
         except (KeyError, ValueError) as exc:
             raise ConfigError(f"checkpoint {str(path)!r}: incomplete or damaged, cannot "
                               f"restore it ({type(exc).__name__}: {exc})") from None
-        sim.resume_writer_state = {k: v for k, v in data.items() if k.startswith("writer.")}
+        sim.resume_writer_state = dict(_checkpoint.Entries("writer", data))
         return sim
 
     @classmethod
@@ -286,37 +293,56 @@ class Simulation:
         sim.resume_dir = run_dir
         return sim
 
-    # -- checkpoints ----------------------------------------------------------------
-    def checkpoint_arrays(self, snapshot: _checkpoint.Snapshot | None = None
+    # -- state and checkpoints ------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """Simulated time (s)."""
+        return self.clock.time
+
+    @property
+    def step_count(self) -> int:
+        """Steps taken."""
+        return self.clock.step
+
+    @property
+    def lost(self) -> int:
+        """Fluid particles removed so far (they left the domain)."""
+        return self.clock.lost
+
+    @property
+    def timer(self) -> PhaseTimer:
+        """The wall time per phase of the step (part of :attr:`stats`)."""
+        return self.stats.timer
+
+    @timer.setter
+    def timer(self, timer: PhaseTimer) -> None:
+        self.stats.timer = timer
+
+    def components(self) -> dict[str, Stateful]:
+        """The components whose states make the state of the run, by the names of their
+        checkpoint entries (:mod:`mpsflow.checkpoint`)."""
+        return {"state": self.state, "clock": self.clock, "nlist": self.nlist,
+                "solver": self.solver, "probes": self.probes, "health": self.health,
+                "stats": self.stats}
+
+    def snapshot(self) -> _checkpoint.Snapshot:
+        """The state of every component now (arrays held, not copied)."""
+        return _checkpoint.Snapshot.capture(self.components(), self.clock.step,
+                                            self.clock.time)
+
+    def checkpoint_arrays(self, snapshot: _checkpoint.Snapshot | None = None,
+                          extra: Mapping[str, Mapping[str, Entry]] | None = None
                           ) -> dict[str, np.ndarray]:
-        """The checkpoint mapping of the current state (or of ``snapshot``)."""
-        snap = snapshot if snapshot is not None else _checkpoint.Snapshot.capture(self)
-        return _checkpoint.to_arrays(self, snap)
+        """The checkpoint mapping of the current state (or of ``snapshot``), with the
+        states of the services in ``extra`` (by component name, e.g. ``writer``)."""
+        snap = snapshot if snapshot is not None else self.snapshot()
+        return _checkpoint.to_arrays(snap, to_dict(self.config), extra)
 
     def save_checkpoint(self, path: str | Path) -> None:
         """Write a checkpoint of the current state to ``path`` (NPZ, atomically)."""
         from .io import write_checkpoint  # I/O stays out of the physics modules
 
         write_checkpoint(path, self.checkpoint_arrays())
-
-    def run_state(self) -> dict[str, Any]:
-        """Run statistics, phase times, initial counts and health state (plain data)."""
-        return {
-            # its fields are numbers: a shallow copy (dataclasses.asdict, which deep-copies,
-            # took 0.05 ms of every step, in the last good state's capture)
-            "stats": dict(vars(self._stats)),
-            "phase_seconds": dict(self.timer.seconds),
-            "initial_counts": dict(self.initial_counts),
-            "health": self.health.state(),
-        }
-
-    def load_run_state(self, data: dict[str, Any]) -> None:
-        """Restore what :meth:`run_state` returned."""
-        self._stats = _RunStats(**data["stats"])
-        self.timer.seconds.clear()
-        self.timer.seconds.update(data["phase_seconds"])
-        self.initial_counts = dict(data["initial_counts"])
-        self.health.load(data["health"])
 
     # -- stopping -------------------------------------------------------------------
     def request_stop(self, reason: str = "stop requested") -> None:
@@ -365,7 +391,7 @@ class Simulation:
         interval = self.config.numerics.sort_interval
         if interval and self.step_count % interval == 0:
             self.sort_particles()
-        self.last_good = _checkpoint.Snapshot.capture(self)
+        self.last_good = self.snapshot()
         health = self.health
         if dt_auto is not None:
             health.check_dt(self.state, self.step_count, self.time, dt_auto)
@@ -384,26 +410,30 @@ class Simulation:
             removed = screen.outside_mask()
             removed_ids, removed_pos = self.state.ids[removed], self.state.position[removed]
             self.state.keep(~removed)
-            self.lost += int(removed_ids.size)
-        self.time += dt
-        self.step_count += 1
-        self._stats.add(info, self.state.n)
+            self.clock.lost += int(removed_ids.size)
+        self.clock.time += dt
+        self.clock.step += 1
+        self.stats.add(info, self.state.n)
         health.check_step(self.state, self.step_count, self.time, info.converged,
                           info.iterations, info.residual, self.lost, removed_ids, removed_pos,
                           screen)
         return info
 
     def run(self, end_time: float | None = None, out_dir: str | Path | None = None,
-            callbacks: list[Any] | None = None, overwrite: bool = False) -> RunResult:
+            callbacks: list[Any] | None = None, overwrite: bool = False,
+            writer: Callback | None = None) -> RunResult:
         """Advance to ``end_time`` (default: the configured one) and return the result.
 
         Steps keep their size: the run ends with the first step that reaches ``end_time``
         (so the final time exceeds it by less than one step).
 
-        With ``out_dir``, results (configuration, VTU frames + PVD, probe CSV, steps
-        CSV, run log, checkpoint, summary JSON) are written there. A simulation made
-        by :meth:`resume` continues writing into its folder when ``out_dir`` is not
-        given.
+        ``writer`` is the service that writes the results (a
+        :class:`~mpsflow.output.ResultsWriter` or any callback), called before the
+        others. Without it, ``out_dir`` asks for a results writer into that folder
+        (configuration, VTU frames + PVD, probe CSV, steps CSV, run log, checkpoint,
+        summary JSON; :func:`mpsflow.output.results_writer`, ``overwrite`` passed on), and
+        a simulation made by :meth:`resume` continues writing into its folder when
+        ``out_dir`` is not given.
 
         After :meth:`request_stop` the run ends after the current step with
         ``result.status == "interrupted"`` (outputs and a checkpoint written). A
@@ -412,22 +442,22 @@ class Simulation:
         KeyboardInterrupt, which is re-raised.
         """
         end = self.config.time.end_time if end_time is None else end_time
-        services = list(callbacks or [])
-        target = Path(out_dir) if out_dir is not None else self.resume_dir
-        if target is not None:
-            from .output import ResultsWriter  # I/O stays out of the physics modules
+        if writer is not None and out_dir is not None:
+            raise ValueError("give run() a writer or an out_dir, not both")
+        if writer is None and (out_dir is not None or self.resume_dir is not None):
+            from .output import results_writer  # I/O stays out of the physics modules
 
-            resuming = (self.resume_dir is not None
-                        and target.resolve() == self.resume_dir.resolve())
-            services.insert(0, ResultsWriter(
-                target, overwrite=overwrite,
-                resume=self.resume_writer_state if resuming else None))
+            writer = results_writer(self, out_dir, overwrite)
+        services = list(callbacks or []) if writer is None else [writer, *(callbacks or [])]
+        target = getattr(writer, "out_dir", None)
         self._stop_reason = None
         for s in services:
             getattr(s, "start", lambda sim: None)(self)
         probe_dt = self.config.output.probe_interval
-        if self.next_probe is None:
-            self.next_probe = _next_multiple(self.time, probe_dt) if self.probes.active else np.inf
+        clock = self.clock
+        if clock.next_probe is None:
+            clock.next_probe = (_next_multiple(clock.time, probe_dt) if self.probes.active
+                                else np.inf)
         wall_last = _time.perf_counter()
         eps = 1e-9 * max(end, 1.0)
         status = "completed"
@@ -441,23 +471,23 @@ class Simulation:
                 # short last step would leave an unrepresentative final pressure field
                 dt_auto = self.time_step()
                 info = self._step(dt_auto, dt_auto if self.config.time.dt_fixed is None else None)
-                if self.time >= self.next_probe - eps:
-                    self.probes.record(self.time, self.step_count, self.state)
-                    self.next_probe = _next_multiple(self.time, probe_dt)
+                if clock.time >= clock.next_probe - eps:
+                    self.probes.record(clock.time, clock.step, self.state)
+                    clock.next_probe = _next_multiple(clock.time, probe_dt)
                 now = _time.perf_counter()
-                self._stats.wall += now - wall_last
+                self.stats.wall += now - wall_last
                 wall_last = now
                 for s in services:
                     getattr(s, "after_step", lambda sim, info: None)(self, info)
         except (SimulationError, KeyboardInterrupt) as exc:
-            self._stats.wall += _time.perf_counter() - wall_last
+            self.stats.wall += _time.perf_counter() - wall_last
             stopped = "stopped" if isinstance(exc, SimulationError) else "interrupted"
             result = RunResult(self.summary(stopped), self.probes.columns(), self.state,
                                target, stopped)
             for s in services:
                 getattr(s, "abort", lambda sim, error, result: None)(self, exc, result)
             raise
-        self._stats.wall += _time.perf_counter() - wall_last
+        self.stats.wall += _time.perf_counter() - wall_last
         result = RunResult(self.summary(status), self.probes.columns(), self.state,
                            target, status)
         for s in services:
@@ -467,8 +497,8 @@ class Simulation:
     def summary(self, status: str = "completed") -> dict[str, Any]:
         """Run summary: counts, steps, wall time, throughput, phase times, solver statistics,
         health limits and events, particles through walls, and the run ``status``."""
-        st = self._stats
-        phases = {name: self.timer.seconds.get(name, 0.0) for name in PHASES}
+        st = self.stats
+        phases = {name: st.timer.seconds.get(name, 0.0) for name in PHASES}
         return {
             "status": status,
             "case": self.config.name,
@@ -530,7 +560,34 @@ def _next_multiple(t: float, interval: float) -> float:
 
 
 @dataclass
-class _RunStats:
+class Clock:
+    """Simulated time (s), steps taken, fluid particles lost (removed outside the domain)
+    and the next time the probes record (None: from the current time on)."""
+
+    time: float = 0.0
+    step: int = 0
+    lost: int = 0
+    next_probe: float | None = None
+
+    def state(self) -> dict[str, Entry]:
+        """The four numbers (next probe time NaN for None)."""
+        return {"time": self.time, "step": self.step, "lost": self.lost,
+                "next_probe": np.nan if self.next_probe is None else self.next_probe}
+
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        """Take back what :meth:`state` returned (checked: finite time, counts >= 0)."""
+        self.time = float(entry(state, "time", np.float64, low=0.0, finite=True))
+        self.step = int(entry(state, "step", np.int64, low=0))
+        self.lost = int(entry(state, "lost", np.int64, low=0))
+        next_probe = float(entry(state, "next_probe", np.float64, low=0.0))
+        self.next_probe = None if np.isnan(next_probe) else next_probe
+
+
+@dataclass
+class RunStats:
+    """Statistics of the steps taken (counts, PPE iterations and residuals, dt range,
+    wall time) and the wall time per phase of the step (``timer``)."""
+
     steps: int = 0
     particle_steps: int = 0
     iterations: int = 0
@@ -541,8 +598,28 @@ class _RunStats:
     dt_min: float = np.inf
     dt_max: float = 0.0
     wall: float = 0.0
+    timer: PhaseTimer = field(default_factory=PhaseTimer)
+
+    def state(self) -> dict[str, Entry]:
+        """The numbers above and each phase's wall time as ``phase.<name>``."""
+        data: dict[str, Entry] = dict(vars(self))
+        del data["timer"]
+        data.update({f"phase.{name}": s for name, s in self.timer.seconds.items()})
+        return data
+
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        """Take back what :meth:`state` returned (checked: numbers >= 0, finite phase times)."""
+        for name in _COUNTS:
+            setattr(self, name, int(entry(state, name, np.int64, low=0)))
+        for name in ("residual_max", "dt_min", "dt_max", "wall"):
+            setattr(self, name, float(entry(state, name, np.float64, low=0.0)))
+        self.timer.seconds.clear()
+        self.timer.seconds.update({
+            key.split(".", 1)[1]: float(entry(state, key, np.float64, low=0.0, finite=True))
+            for key in state if key.startswith("phase.")})
 
     def add(self, info: StepInfo, n: int) -> None:
+        """Count the step ``info`` over ``n`` particles."""
         self.steps += 1
         self.particle_steps += n
         self.iterations += info.iterations
@@ -552,3 +629,8 @@ class _RunStats:
         self.isolated_max = max(self.isolated_max, info.isolated)
         self.dt_min = min(self.dt_min, info.dt)
         self.dt_max = max(self.dt_max, info.dt)
+
+
+#: The integer fields of :class:`RunStats` (the others but the timer are floats).
+_COUNTS: tuple[str, ...] = ("steps", "particle_steps", "iterations", "iterations_max",
+                            "unconverged", "isolated_max")
