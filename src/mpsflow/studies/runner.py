@@ -29,6 +29,7 @@ from .. import io
 from ..cases import case_config
 from ..checkpoint import CHECKPOINT_NAME
 from ..config import ConfigError, to_dict, validate_config
+from ..memory import keep_freed_memory
 from ..simulation import Simulation, SimulationError, resolve_config
 
 
@@ -94,7 +95,8 @@ def _init_worker(pool_worker: bool = True) -> None:
     import numba
 
     numba.set_num_threads(1)
-    if pool_worker:
+    if pool_worker:  # a process of the study's own: keep freed memory as the CLI does
+        keep_freed_memory()
         threading.Thread(target=exit_with_parent, args=(os.getppid(),), daemon=True).start()
 
 
