@@ -54,7 +54,7 @@ _RENAMED: dict[str, str] = {"time": "clock.time", "step": "clock.step", "lost": 
                             "next_probe": "clock.next_probe", "probe_rows": "probes.rows"}
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Snapshot:
     """The states of a run's components between two steps, recorded without copying.
 

@@ -28,6 +28,7 @@ a run from the checkpoint in its results folder.
 
 from __future__ import annotations
 
+import functools
 import platform
 import time as _time
 from collections.abc import Mapping
@@ -604,7 +605,7 @@ class RunStats:
         """The numbers above and each phase's wall time as ``phase.<name>``."""
         data: dict[str, Entry] = dict(vars(self))
         del data["timer"]
-        data.update({f"phase.{name}": s for name, s in self.timer.seconds.items()})
+        data.update({_phase_key(name): s for name, s in self.timer.seconds.items()})
         return data
 
     def load_state(self, state: Mapping[str, Any]) -> None:
@@ -629,6 +630,13 @@ class RunStats:
         self.isolated_max = max(self.isolated_max, info.isolated)
         self.dt_min = min(self.dt_min, info.dt)
         self.dt_max = max(self.dt_max, info.dt)
+
+
+@functools.cache
+def _phase_key(name: str) -> str:
+    """The entry of phase ``name`` in :meth:`RunStats.state` (made once: the state is
+    taken before every step)."""
+    return f"phase.{name}"
 
 
 #: The integer fields of :class:`RunStats` (the others but the timer are floats).
