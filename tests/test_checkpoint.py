@@ -288,6 +288,7 @@ def test_a_format_2_checkpoint_continues_as_the_version_that_wrote_it(
     ("health.events", "[{\"kind\": 1}]", "entry 'health.events': unreadable"),
     ("health.crossed_ids", np.array([1.5]), "entry 'health.crossed_ids': expected int64"),
     ("stats.wall", -1.0, "entry 'stats.wall': holds values below 0"),
+    ("phases.solve", np.nan, "entry 'phases.solve': holds NaN"),
 ])
 def test_a_damaged_entry_is_refused_in_one_line_naming_it(
         tmp_path: Path, entry: str, value, message: str) -> None:

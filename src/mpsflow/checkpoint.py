@@ -17,7 +17,8 @@ component     entries
               preconditioners)
 ``probes``    the probe series recorded so far (rows x columns)
 ``health``    the health monitor's events and counters
-``stats``     run statistics and wall time per phase
+``stats``     run statistics (steps, PPE iterations and residuals, dt range, wall time)
+``phases``    the wall time per phase of the step
 ``writer``    the results writer's schedule (frames, step table), when it wrote one
 ============ ==================================================================
 
@@ -122,7 +123,7 @@ def upgrade(data: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         run = json.loads(str(data["run"]))
         health = run["health"]
         new.update({f"stats.{k}": np.asarray(v) for k, v in run["stats"].items()})
-        new.update({f"stats.phase.{k}": np.asarray(v) for k, v in run["phase_seconds"].items()})
+        new.update({f"phases.{k}": np.asarray(v) for k, v in run["phase_seconds"].items()})
         new.update({"health.events": np.array(json.dumps(health["events"])),
                     "health.suppressed": np.array(json.dumps(health["suppressed"])),
                     "health.unconverged_streak": np.asarray(health["unconverged_streak"]),

@@ -15,12 +15,12 @@ needs no files at all::
 
 The state of a run lives in its components, each with ``state()`` and
 ``load_state()`` (:class:`~mpsflow.stateful.Stateful`): the particles, the
-:class:`Clock`, the neighbour list, the PPE solver, the probes, the health monitor
-and the :class:`RunStats` (:meth:`Simulation.components`); a checkpoint merges their
-states by name (:mod:`mpsflow.checkpoint`). Every step is watched by a
-:class:`~mpsflow.health.HealthMonitor`; before each step the simulation keeps a
-:class:`~mpsflow.checkpoint.Snapshot` of its components (``last_good``, arrays held,
-not copied), which a results writer saves when a check stops the run.
+:class:`Clock`, the neighbour list, the PPE solver, the probes, the health monitor,
+the :class:`RunStats` and the :class:`PhaseTimes` (:meth:`Simulation.components`); a
+checkpoint merges their states by name (:mod:`mpsflow.checkpoint`). Every step is
+watched by a :class:`~mpsflow.health.HealthMonitor`; before each step the simulation
+keeps a :class:`~mpsflow.checkpoint.Snapshot` of its components (``last_good``, arrays
+held, not copied), which a results writer saves when a check stops the run.
 :meth:`Simulation.request_stop` (called by the CLI's SIGINT/SIGTERM handlers)
 ends a run cleanly after the current step; :meth:`Simulation.resume` continues
 a run from the checkpoint in its results folder.
@@ -28,7 +28,6 @@ a run from the checkpoint in its results folder.
 
 from __future__ import annotations
 
-import functools
 import platform
 import time as _time
 from collections.abc import Mapping
@@ -169,8 +168,10 @@ class Simulation:
                 "face with sensor_normal pointing into the fluid")
         #: Simulated time, steps, fluid particles lost, next probe time.
         self.clock = Clock()
-        #: Run statistics and the wall time per phase of the step.
+        #: Run statistics.
         self.stats = RunStats()
+        #: The wall time per phase of the step.
+        self.phases = PhaseTimes()
         margin = self.scheme.radius + self.scheme.skin
         self.nlist = NeighborList.build(self.state.position, self.scheme.radius,
                                         self.scheme.skin,
@@ -312,19 +313,19 @@ class Simulation:
 
     @property
     def timer(self) -> PhaseTimer:
-        """The wall time per phase of the step (part of :attr:`stats`)."""
-        return self.stats.timer
+        """The wall time per phase of the step (that of :attr:`phases`)."""
+        return self.phases.timer
 
     @timer.setter
     def timer(self, timer: PhaseTimer) -> None:
-        self.stats.timer = timer
+        self.phases.timer = timer
 
     def components(self) -> dict[str, Stateful]:
         """The components whose states make the state of the run, by the names of their
         checkpoint entries (:mod:`mpsflow.checkpoint`)."""
         return {"state": self.state, "clock": self.clock, "nlist": self.nlist,
                 "solver": self.solver, "probes": self.probes, "health": self.health,
-                "stats": self.stats}
+                "stats": self.stats, "phases": self.phases}
 
     def snapshot(self) -> _checkpoint.Snapshot:
         """The state of every component now (arrays held, not copied)."""
@@ -499,7 +500,7 @@ class Simulation:
         """Run summary: counts, steps, wall time, throughput, phase times, solver statistics,
         health limits and events, particles through walls, and the run ``status``."""
         st = self.stats
-        phases = {name: st.timer.seconds.get(name, 0.0) for name in PHASES}
+        phases = {name: self.timer.seconds.get(name, 0.0) for name in PHASES}
         return {
             "status": status,
             "case": self.config.name,
@@ -586,8 +587,8 @@ class Clock:
 
 @dataclass
 class RunStats:
-    """Statistics of the steps taken (counts, PPE iterations and residuals, dt range,
-    wall time) and the wall time per phase of the step (``timer``)."""
+    """Statistics of the steps taken: counts, PPE iterations and residuals, dt range,
+    wall time."""
 
     steps: int = 0
     particle_steps: int = 0
@@ -599,25 +600,17 @@ class RunStats:
     dt_min: float = np.inf
     dt_max: float = 0.0
     wall: float = 0.0
-    timer: PhaseTimer = field(default_factory=PhaseTimer)
 
     def state(self) -> dict[str, Entry]:
-        """The numbers above and each phase's wall time as ``phase.<name>``."""
-        data: dict[str, Entry] = dict(vars(self))
-        del data["timer"]
-        data.update({_phase_key(name): s for name, s in self.timer.seconds.items()})
-        return data
+        """The numbers above, by field name."""
+        return dict(vars(self))
 
     def load_state(self, state: Mapping[str, Any]) -> None:
-        """Take back what :meth:`state` returned (checked: numbers >= 0, finite phase times)."""
+        """Take back what :meth:`state` returned (checked: numbers >= 0)."""
         for name in _COUNTS:
             setattr(self, name, int(entry(state, name, np.int64, low=0)))
         for name in ("residual_max", "dt_min", "dt_max", "wall"):
             setattr(self, name, float(entry(state, name, np.float64, low=0.0)))
-        self.timer.seconds.clear()
-        self.timer.seconds.update({
-            key.split(".", 1)[1]: float(entry(state, key, np.float64, low=0.0, finite=True))
-            for key in state if key.startswith("phase.")})
 
     def add(self, info: StepInfo, n: int) -> None:
         """Count the step ``info`` over ``n`` particles."""
@@ -632,13 +625,24 @@ class RunStats:
         self.dt_max = max(self.dt_max, info.dt)
 
 
-@functools.cache
-def _phase_key(name: str) -> str:
-    """The entry of phase ``name`` in :meth:`RunStats.state` (made once: the state is
-    taken before every step)."""
-    return f"phase.{name}"
+@dataclass
+class PhaseTimes:
+    """The wall time per phase of the step, as the step's :class:`PhaseTimer` adds it up."""
+
+    timer: PhaseTimer = field(default_factory=PhaseTimer)
+
+    def state(self) -> dict[str, Entry]:
+        """Seconds by phase name."""
+        return dict(self.timer.seconds)
+
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        """Take back what :meth:`state` returned (checked: finite, >= 0)."""
+        seconds = {name: float(entry(state, name, np.float64, low=0.0, finite=True))
+                   for name in state}
+        self.timer.seconds.clear()
+        self.timer.seconds.update(seconds)
 
 
-#: The integer fields of :class:`RunStats` (the others but the timer are floats).
+#: The integer fields of :class:`RunStats` (the others are floats).
 _COUNTS: tuple[str, ...] = ("steps", "particle_steps", "iterations", "iterations_max",
                             "unconverged", "isolated_max")
