@@ -95,7 +95,7 @@ def bench_step(size: int, steps: int = 40, warmup: int = 5, case: str = "dam-bre
         "phase_ms_per_step": phases,
         "other_ms_per_step": 1e3 * wall / steps - sum(phases.values()),
         "ppe_iterations_mean": iterations / steps,
-        "ppe_builds": sim.solver.builds,
+        "ppe_builds": sim.solver.preconditioner.builds,
         "peak_rss_mb": peak,
         "baseline_rss_mb": baseline,
         "bytes_per_particle": (peak - baseline) * 2**20 / sim.state.n,

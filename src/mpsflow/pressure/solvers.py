@@ -92,6 +92,9 @@ class Preconditioner(Component):
     #: Whether :meth:`operator` reads the assembly's CSR arrays as they are (else it is
     #: given a scipy matrix).
     takes_csr_arrays: bool = False
+    #: Preconditioners built to be kept across solves (a diagnostic; 0 for one remade
+    #: at every solve).
+    builds: int = 0
 
     def prepare(self, matrix: Matrix) -> None:
         """Called before each solve of a sequence with the system's matrix."""
@@ -163,7 +166,6 @@ class AlgebraicMultigrid(Preconditioner):
         self.reuse_steps = reuse_steps
         self.rebuild_growth = rebuild_growth
         self.rebuild_extra = rebuild_extra
-        #: Hierarchies built so far (a diagnostic).
         self.builds = 0
         self._hierarchy: Hierarchy | None = None
         self._age = 0
