@@ -26,26 +26,25 @@ from mpsflow.simulation import Simulation
 SMALL = {"particles.spacing": 0.02, "time.dt_fixed": 5e-4}
 
 
+def registered(registry: Registry, module: str, name: str) -> Iterator[type]:
+    """Class ``name`` of the tests/plugins module ``module``, registered for one test."""
+    cls = getattr(importlib.import_module(f"plugins.{module}"), name)
+    if cls.name not in registry:  # a module registers its class when first imported
+        registry.register(cls)
+    yield cls
+    registry.remove(cls.name)
+
+
 @pytest.fixture
 def example_source() -> Iterator[type]:
-    """The example source term of tests/plugins, registered for the test only."""
-    module = importlib.import_module("plugins.example_source")
-    cls = module.DiagonalDDAF
-    if cls.name not in SOURCE_TERMS:
-        SOURCE_TERMS.register(cls)
-    yield cls
-    SOURCE_TERMS.remove(cls.name)
+    """The example source term of tests/plugins/example_source.py."""
+    yield from registered(SOURCE_TERMS, "example_source", "DiagonalDDAF")
 
 
 @pytest.fixture
 def example_solver() -> Iterator[type]:
-    """The example linear solver of tests/plugins, registered for the test only."""
-    module = importlib.import_module("plugins.example_solver")
-    cls = module.DenseSolve
-    if cls.name not in SOLVERS:
-        SOLVERS.register(cls)
-    yield cls
-    SOLVERS.remove(cls.name)
+    """The example linear solver of tests/plugins/example_solver.py."""
+    yield from registered(SOLVERS, "example_solver", "DenseSolve")
 
 
 def run_steps(overrides: dict, steps: int, case: str = "hydrostatic") -> Simulation:
