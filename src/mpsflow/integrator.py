@@ -191,12 +191,10 @@ def advance(state: ParticleState, nlist: NeighborList, scheme: Scheme, dt: float
         div = scheme.source.divergence(ctx)
         rhs = scheme.source.right_hand_side(ctx, div)
     with timer.phase("assembly"):
-        diagonal = scheme.compressibility * lat.rho0 / dt**2
-        extra = scheme.source.diagonal(ctx)
         system = assemble_ppe(
             position, kind, surface, scheme.laplacian.pairs(pairs, lat),
             scheme.laplacian.coefficients(lat),
-            diagonal=diagonal + extra if extra else diagonal,
+            diagonal=scheme.compressibility * lat.rho0 / dt**2 + scheme.source.diagonal(ctx),
             dirichlet_rows=solver.wants_dirichlet_rows)
     with timer.phase("solve"):
         b, x0 = _solve_inputs(system.rows, surface, rhs, state.pressure)

@@ -182,17 +182,20 @@ class AlgebraicMultigrid(Preconditioner):
         self._extra = 0
         self.builds += 1
 
+    def _hierarchy_for(self, matrix: Matrix) -> Hierarchy:
+        """The kept hierarchy, or a new one when there is none of this size."""
+        if self._hierarchy is None or int(self._hierarchy.sizes[0]) != matrix.shape[0]:
+            self._build(matrix)
+        assert self._hierarchy is not None
+        return self._hierarchy
+
     def prepare(self, matrix: Matrix) -> None:
         self._solving = matrix.shape[0] > 0
-        if not self._solving:
-            return
-        if self._hierarchy is None or int(self._hierarchy.sizes[0]) != matrix.shape[0]:
-            self._build(matrix)
+        if self._solving:
+            self._hierarchy_for(matrix)
 
     def operator(self, matrix: Matrix) -> Operator:
-        if self._hierarchy is None or int(self._hierarchy.sizes[0]) != matrix.shape[0]:
-            self._build(matrix)
-        return self._hierarchy
+        return self._hierarchy_for(matrix)
 
     def solved(self, result: SolveResult) -> None:
         if not self._solving:  # an empty system
