@@ -44,6 +44,7 @@ from .methods import (
     numerics_options,
 )
 from .registry import Option, Registry, UnknownComponentError
+from .timestep import DtControl
 
 #: Fewest particles a fluid block may have across its thinnest side.
 MIN_PARTICLES_ACROSS: int = 3
@@ -252,6 +253,11 @@ class Time(_Model):
     dt_max: float | None = Field(
         None, gt=0, description="largest dt (s); default 0.01 s/m x l0")
     dt_fixed: float | None = Field(None, gt=0, description="fixed dt (s), overrides adaptive dt")
+    dt_control: DtControl = Field(
+        "courant", description="adaptive dt: courant (the limit min(C l0 / u_max, dt_max)), "
+        "smoothed (rises by at most dt_growth per step) or quantised (levels dt_max / 2^k)")
+    dt_growth: float = Field(0.01, gt=0, le=1, description="smoothed: largest rise of dt per "
+                             "step; quantised: margin before rising a level (fraction)")
 
 
 class Solver(_Model):

@@ -47,6 +47,7 @@ from .neighbors import NeighborList, NonFinitePositionError
 from .particles import ALL_KINDS, DUMMY, FLUID, WALL, ParticleState, max_speed
 from .probes import HeightGauge, ProbeRecorder, Sensor
 from .stateful import Entry, Stateful, entry
+from .timestep import next_dt, stability_limit
 
 #: dt_max default per metre of spacing (equations.md section 15): 0.01 s/m x l0.
 DT_MAX_PER_SPACING: float = 0.01
@@ -370,15 +371,15 @@ class Simulation:
 
     # -- stepping -----------------------------------------------------------------
     def time_step(self) -> float:
-        """dt: fixed, or min(C l0 / u_max, dt_max) (section 10)."""
+        """dt: fixed, or ``time.dt_control`` applied to min(C l0 / u_max, dt_max)
+        (section 10; :mod:`.timestep`)."""
         t = self.config.time
         if t.dt_fixed is not None:
             return t.dt_fixed
         dt_max = t.dt_max if t.dt_max is not None else DT_MAX_PER_SPACING * self.spacing
         u_max = float(max_speed(self.state.velocity, self.state.kind, ALL_KINDS))
-        if u_max > 0.0:
-            return min(dt_max, t.courant * self.spacing / u_max)
-        return dt_max
+        limit = stability_limit(u_max, self.spacing, t.courant, dt_max)
+        return next_dt(t.dt_control, limit, self.clock.dt, dt_max, t.dt_growth)
 
     def step(self, dt: float | None = None) -> StepInfo:
         """Advance one time step; remove particles that left the domain; check health.
@@ -427,6 +428,7 @@ class Simulation:
             self.clock.lost += int(removed_ids.size)
         self.clock.time += dt
         self.clock.step += 1
+        self.clock.dt = dt
         self.stats.add(info, self.state.n)
         health.check_step(self.state, self.step_count, self.time, info.converged,
                           info.iterations, info.residual, self.lost, removed_ids, removed_pos,
@@ -585,11 +587,14 @@ class Clock:
     step: int = 0
     lost: int = 0
     next_probe: float | None = None
+    #: dt of the last step (None before the first), which ``time.dt_control`` follows.
+    dt: float | None = None
 
     def state(self) -> dict[str, Entry]:
-        """The four numbers (next probe time NaN for None)."""
+        """The five numbers (NaN for a next probe time or last dt of None)."""
         return {"time": self.time, "step": self.step, "lost": self.lost,
-                "next_probe": np.nan if self.next_probe is None else self.next_probe}
+                "next_probe": np.nan if self.next_probe is None else self.next_probe,
+                "dt": np.nan if self.dt is None else self.dt}
 
     def load_state(self, state: Mapping[str, Any]) -> None:
         """Take back what :meth:`state` returned (checked: finite time, counts >= 0)."""
@@ -598,6 +603,10 @@ class Clock:
         self.lost = int(entry(state, "lost", np.int64, low=0))
         next_probe = float(entry(state, "next_probe", np.float64, low=0.0))
         self.next_probe = None if np.isnan(next_probe) else next_probe
+        # absent from checkpoints written before the dt controls, whose runs followed the
+        # limit alone; the first step after such a resume starts the control afresh
+        dt = float(entry(state, "dt", np.float64, low=0.0)) if "dt" in state else np.nan
+        self.dt = None if np.isnan(dt) else dt
 
 
 @dataclass
