@@ -40,7 +40,7 @@ def sph_setup(h_l0=1.3, dim=2):
 def summation_density(lat, h_l0=1.3, kind=None):
     h, alpha, _, mass = sph_setup(h_l0, lat.dim)
     kind = lat.kind if kind is None else kind
-    return op.sph_density(lat.position, kind, lat.indptr, lat.indices, h, alpha, mass)
+    return op.sph_density(lat.position, kind, lat.indptr, lat.indices, h, alpha, mass, False)
 
 
 def divergence(lat, u, rho, name, h_l0=1.3, kind=None):
@@ -548,7 +548,7 @@ def test_discrete_adjoint_identities():
         rng = np.random.default_rng(seed + 100)
         u = rng.normal(size=(n, 2))
         p = rng.normal(size=n)
-        rho = op.sph_density(pos, kind, indptr, indices, h, alpha, mass)
+        rho = op.sph_density(pos, kind, indptr, indices, h, alpha, mass, False)
         vol = mass / rho
         dd = op.divergence(pos, u, kind, rho, indptr, indices, h, alpha, mass, op.DDAF)
         ds = op.divergence(pos, u, kind, rho, indptr, indices, h, alpha, mass, op.SDAF)
@@ -571,7 +571,7 @@ def test_ddaf_equals_difference_gradient_componentwise():
     pos, indptr, indices = _disordered(9)
     n = pos.shape[0]
     kind = np.full(n, FLUID, dtype=np.int8)
-    rho = op.sph_density(pos, kind, indptr, indices, h, alpha, mass)
+    rho = op.sph_density(pos, kind, indptr, indices, h, alpha, mass, False)
     u = np.random.default_rng(10).normal(size=(n, 2))
     dd = op.divergence(pos, u, kind, rho, indptr, indices, h, alpha, mass, op.DDAF)
     gsum = sum(

@@ -634,7 +634,7 @@ def source_context():
     pairs = find_pairs(pos, 2.7 * L0)
     lattice = Lattice(dim=2, l0=L0, rho0=RHO0, h=H, re_pnd=2.1 * L0, re_lap=4.0 * L0)
     assert lattice.alpha == quadratic_alpha(H, 2) and lattice.mass == RHO0 * L0**2
-    rho = op.sph_density(pos, kind, *pairs, H, lattice.alpha, lattice.mass)
+    rho = op.sph_density(pos, kind, *pairs, H, lattice.alpha, lattice.mass, False)
     rho[kind == DUMMY] = RHO0  # as the integrator does
     n = op.pnd(pos, kind, *pairs, lattice.re_pnd)
     return SourceContext(pos, vel, kind, rho, n, pairs, DT, lattice)

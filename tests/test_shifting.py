@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 from mpsflow import operators as op
 from mpsflow.cases import case_config
 from mpsflow.methods import SHIFTING_MODELS, Lattice, StepPairs
-from mpsflow.methods.shifting import concentration
 from mpsflow.neighbors import NeighborList, find_pairs
 from mpsflow.particles import DUMMY, FLUID, WALL
 from mpsflow.simulation import Simulation
@@ -69,8 +68,8 @@ def block(jitter: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 def test_the_concentration_is_uniform_on_the_lattice_interior() -> None:
     pos, _, kind = block(0.0)
-    conc = concentration(pos, kind, *find_pairs(pos, 2.7 * L0), LATTICE.h, LATTICE.alpha,
-                         LATTICE.volume)
+    conc = op.sph_density(pos, kind, *find_pairs(pos, 2.7 * L0), LATTICE.h, LATTICE.alpha,
+                          LATTICE.volume, True)
     inner = conc[depth(SHAPE) >= 3]
     assert np.ptp(inner) < 1e-12 and inner[0] == pytest.approx(1.0, abs=0.06)
     assert conc[depth(SHAPE) == 0].max() < 0.8 * inner[0]

@@ -46,7 +46,7 @@ def context(position: np.ndarray, velocity: np.ndarray, kind: np.ndarray,
     """The source context of a particle set, as the step builds it: summation density,
     n*, pairs covering 2h and r_e (each operator applies its own radius)."""
     pairs = find_pairs(position, 2.7 * L0)
-    rho = op.sph_density(position, kind, *pairs, H, LATTICE.alpha, LATTICE.mass)
+    rho = op.sph_density(position, kind, *pairs, H, LATTICE.alpha, LATTICE.mass, False)
     rho[kind == DUMMY] = RHO0
     n = op.pnd(position, kind, *pairs, LATTICE.re_pnd)
     return SourceContext(position, velocity, kind, rho, n, pairs, DT, LATTICE,

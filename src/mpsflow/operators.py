@@ -103,10 +103,14 @@ def pnd(position, kind, indptr, indices, re):
 
 
 @njit(cache=True, parallel=PARALLEL, fastmath=FASTMATH)
-def sph_density(position, kind, indptr, indices, h, alpha, mass):
-    """SPH summation density rho_i = sum_j m W_ij incl. the self term (section 4).
+def sph_density(position, kind, indptr, indices, h, alpha, mass, count_dummies):
+    """SPH summation density rho_i = sum_j m W_ij incl. the self term (section 4); 0 on
+    dummy rows.
 
-    Neighbours j are fluid and wall particles (dummies excluded, section 15).
+    Neighbours j are fluid and wall particles (dummies excluded, section 15), and every
+    kind with ``count_dummies`` (the concentration C_i = V0 sum_j W_ij of the shifting,
+    ``mass`` = V0: docs/surface-and-shifting.md). Invariant: the same value at every
+    interior particle of the ideal lattice.
     """
     n = position.shape[0]
     out = np.zeros(n)
@@ -118,7 +122,7 @@ def sph_density(position, kind, indptr, indices, h, alpha, mass):
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
             w = quadratic_w(np.sqrt(squared_distance(position, i, j)), h, alpha)
-            s += 0.0 if kind[j] == DUMMY else w  # a select: the loop runs in SIMD lanes
+            s += 0.0 if kind[j] == DUMMY and not count_dummies else w  # a select: SIMD
         out[i] = mass * s
     return out
 
@@ -263,7 +267,7 @@ def mps_laplacian(position, field, kind, indptr, indices, re, n0, lam):
 
 
 @njit(cache=True, inline="always")
-def _solve_corrected(m, s, d, n0, min_quality):
+def solve_corrected(m, s, d, n0, min_quality):
     """C_i s with C_i = M_i^{-1}, M_i = sum_j w_ij (r_ij x r_ij) / r_ij^2 (the moment
     tensor, ``m`` = (xx, xy, xz, yy, yz, zz)) and s = sum_j f_ij r_ij w_ij / r_ij^2,
     or the uncorrected (d / n0) s where M_i is near singular.
@@ -322,7 +326,7 @@ def mps_gradient(position, pressure, kind, indptr, indices, re, n0, form=GRADIEN
     lattice (so the two agree there) and makes sum_j (a . r_ji) r_ji w / r^2 -> a exact
     on any support: with GRADIENT_DIFFERENCE the gradient of a linear field is exact to
     round-off wherever M_i is invertible. Where M_i is near singular
-    (:func:`_solve_corrected`, ``min_quality``) the row keeps d/n0.
+    (:func:`solve_corrected`, ``min_quality``) the row keeps d/n0.
 
     Staged rows (see the module's docstring): the first loop takes the minimum and
     stages r_j - r_i, the neighbour's part of f_ij and r^2 (r_e^2, where w = 0, for a
@@ -393,7 +397,7 @@ def mps_gradient(position, pressure, kind, indptr, indices, re, n0, form=GRADIEN
                 myy += c * by[k] * by[k]
                 myz += c * by[k] * bz[k]
                 mzz += c * bz[k] * bz[k]
-            gx, gy, gz = _solve_corrected((mxx, mxy, mxz, myy, myz, mzz), (gx, gy, gz), d,
+            gx, gy, gz = solve_corrected((mxx, mxy, mxz, myy, myz, mzz), (gx, gy, gz), d,
                                           n0, min_quality)
         else:
             gx *= d / n0

@@ -55,7 +55,7 @@ class SummationDensity(DensityModel):
     def values(self, position: np.ndarray, kind: np.ndarray, pnd: np.ndarray,
                kernel_pairs: Pairs, lattice: Lattice) -> np.ndarray:
         return operators.sph_density(position, kind, *kernel_pairs, lattice.h, lattice.alpha,
-                                     lattice.mass)
+                                     lattice.mass, False)
 
 
 @DENSITY_MODELS.register

@@ -29,7 +29,7 @@ from numba import njit, prange
 
 from ..compiled import PARALLEL
 from ..kernels import quadratic_dw_over_r, quadratic_w
-from ..operators import _solve_corrected
+from ..operators import solve_corrected, sph_density
 from ..particles import DUMMY, FLUID
 from ..registry import SPACING_UNIT, Component, Registry, option
 from ..rows import pair_difference
@@ -65,25 +65,6 @@ class NoShifting(ShiftingModel):
     def shift(self, position: np.ndarray, velocity: np.ndarray, kind: np.ndarray,
               surface: np.ndarray, step: StepPairs, lattice: Lattice, dt: float) -> None:
         return None
-
-
-@njit(cache=True, parallel=PARALLEL)
-def concentration(position, kind, indptr, indices, h, alpha, volume):  # noqa: ANN001, ANN201
-    """C_i = V0 (W(0) + sum_j W_ij) on fluid and wall rows, every kind counting as j;
-    0 on dummy rows. Invariant: C_i is the same for every interior particle of the
-    ideal lattice (1.050 at h = 1.3 l0 in 2D; 1 in the continuum limit)."""
-    n = position.shape[0]
-    out = np.zeros(n)
-    w0 = quadratic_w(0.0, h, alpha)
-    for i in prange(n):
-        if kind[i] == DUMMY:
-            continue
-        s = w0
-        for p in range(indptr[i], indptr[i + 1]):
-            dx, dy, dz = pair_difference(position, i, indices[p])
-            s += quadratic_w(math.sqrt(dx * dx + dy * dy + dz * dz), h, alpha)
-        out[i] = volume * s
-    return out
 
 
 @njit(cache=True, parallel=PARALLEL)
@@ -147,7 +128,7 @@ def shift_displacement(position, velocity, kind, surface, conc, indptr, indices,
         sx, sy, sz = -diffusion * cx, -diffusion * cy, -diffusion * cz
         if near:
             if corrected:  # the corrective matrix is sum_j f (r_j - r_i) x (r_j - r_i)
-                gx, gy, gz = _solve_corrected((mxx, mxy, mxz, myy, myz, mzz),
+                gx, gy, gz = solve_corrected((mxx, mxy, mxz, myy, myz, mzz),
                                               (gx, gy, gz), d, 1.0, 1e-6)
             norm = math.sqrt(gx * gx + gy * gy + gz * gz)
             if norm == 0.0:
@@ -236,7 +217,7 @@ class FickianShifting(ShiftingModel):
                      lattice: Lattice, dt: float) -> np.ndarray:
         """delta r (n x d) at ``position``, before it is applied."""
         h, alpha, volume = lattice.h, lattice.alpha, lattice.volume
-        conc = concentration(position, kind, *pairs, h, alpha, volume)
+        conc = sph_density(position, kind, *pairs, h, alpha, volume, True)  # C_i
         tensile, exponent = self.tensile_term()
         return shift_displacement(position, velocity, kind, surface, conc, *pairs, h, alpha,
                                   volume, self.coefficient, tensile, exponent,
