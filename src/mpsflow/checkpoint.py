@@ -97,9 +97,15 @@ _KEYS_BEFORE_THEY_EXISTED: dict[tuple[str, str], Any] = {
 def checkpoint_config(data: Mapping[str, np.ndarray]) -> dict[str, Any]:
     """The configuration stored in a checkpoint mapping (plain data). A key added since
     the checkpoint was written takes the value that reproduces the run's behaviour
-    (:data:`_KEYS_BEFORE_THEY_EXISTED`); other absent keys take their defaults."""
+    (:data:`_KEYS_BEFORE_THEY_EXISTED`); other absent keys take their defaults. Raises
+    :class:`~mpsflow.stateful.StateError` for a ``config`` entry that is no JSON object."""
     check_format(data)
-    config = json.loads(str(data["config"]))
+    try:
+        config = json.loads(str(data["config"]))
+    except ValueError as exc:
+        raise StateError("config", f"unreadable ({type(exc).__name__}: {exc})") from None
+    if not isinstance(config, dict):
+        raise StateError("config", f"a JSON {type(config).__name__}, not a configuration")
     for (section, key), value in _KEYS_BEFORE_THEY_EXISTED.items():
         if isinstance(config.get(section), dict):
             config[section].setdefault(key, value)

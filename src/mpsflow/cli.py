@@ -5,12 +5,14 @@ one line ``error: ...`` on stderr and exit status 2; a run stopped by a health
 check (non-finite values, a particle too fast, dt collapse, fluid lost, PPE not
 converging) ends with one line ``error: ...`` and exit status 3; an interrupted
 run (SIGINT, SIGTERM) finishes its step, writes a checkpoint and ends with exit
-status 130 and a line saying how to resume.
+status 130 and a line saying how to resume; Ctrl-C before a run starts (while the
+modules load, say) ends with ``error: interrupted`` and status 130.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import sys
 import time
@@ -19,15 +21,34 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-import click
-from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-from rich.table import Table
 
-from . import __version__
-from .cases import CASES, case_config
-from .compiled import clear_stale_cache
-from .config import (
+def _interrupted_at_start(signum: int, frame: Any) -> None:
+    """SIGINT before a command runs (while the modules load): one line, status 130. Nothing
+    is lost; a KeyboardInterrupt raised there could be swallowed by an import callback."""
+    os.write(2, b"error: interrupted\n")
+    os._exit(130)
+
+
+# the mpsflow command (not a program importing this module): from here until a command
+# runs, before the slow imports below (numba, scipy), Ctrl-C ends in one line
+if __name__ == "__main__" or Path(sys.argv[0]).name == "mpsflow":
+    signal.signal(signal.SIGINT, _interrupted_at_start)
+
+import click  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.progress import (  # noqa: E402
+    BarColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table  # noqa: E402
+
+from . import __version__  # noqa: E402
+from .cases import CASES, case_config  # noqa: E402
+from .compiled import clear_stale_cache  # noqa: E402
+from .config import (  # noqa: E402
     ConfigError,
     apply_overrides,
     load_toml,
@@ -35,13 +56,13 @@ from .config import (
     to_dict,
     validate_config,
 )
-from .integrator import PHASES
-from .memory import keep_freed_memory
-from .methods import REGISTRIES, SOURCE_TERMS
-from .output import RUN_MARKERS, results_writer
-from .output import logger as run_logger
-from .simulation import RunResult, Simulation, SimulationError
-from .warmup import compile_worker
+from .integrator import PHASES  # noqa: E402
+from .memory import keep_freed_memory  # noqa: E402
+from .methods import REGISTRIES, SOURCE_TERMS  # noqa: E402
+from .output import RUN_MARKERS, results_writer  # noqa: E402
+from .output import logger as run_logger  # noqa: E402
+from .simulation import RunResult, Simulation, SimulationError  # noqa: E402
+from .warmup import compile_worker  # noqa: E402
 
 console = Console(stderr=True)
 
@@ -49,6 +70,36 @@ console = Console(stderr=True)
 def _fail(message: str, status: int = 2) -> None:
     click.echo(f"error: {message}", err=True)
     sys.exit(status)
+
+
+def _os_error(exc: OSError) -> str:
+    """One line for a failed file operation: the file, then the reason."""
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    return f"{exc.filename}: {reason}" if exc.filename else reason
+
+
+def _path(value: str | None, option: str) -> Path | None:
+    """The path given to ``option``; an empty one (which would be the current folder) is
+    refused."""
+    if value is None:
+        return None
+    if not value.strip():
+        raise ConfigError(f"{option} {value!r}: empty; give a path")
+    return Path(value)
+
+
+class _Commands(click.Group):
+    """mpsflow's command group: its commands get Python's own SIGINT handler back, and a
+    Ctrl-C that no command handles (before a run starts, say) ends in one line and status
+    130, not click's "Aborted!"."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            if signal.getsignal(signal.SIGINT) is _interrupted_at_start:
+                signal.signal(signal.SIGINT, signal.default_int_handler)  # commands handle it
+            return super().invoke(ctx)
+        except KeyboardInterrupt:
+            _fail("interrupted", status=130)
 
 
 def _load(case: str, settings: tuple[str, ...]) -> Any:
@@ -160,7 +211,7 @@ def _print_summary(result: RunResult) -> None:
                       "summary.json)")
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(cls=_Commands, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="mpsflow")
 def main() -> None:
     """mpsflow: MPS simulation of incompressible free-surface flow."""
@@ -173,16 +224,16 @@ def main() -> None:
 @click.argument("case", required=False)
 @click.option("--set", "settings", multiple=True, metavar="KEY=VALUE",
               help="override any option, e.g. --set numerics.source=ddaf (repeatable)")
-@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
+@click.option("--out", "out_dir", type=click.Path(), default=None,
               help="results folder (default: results/<case>-<source>, numbered if taken)")
 @click.option("--overwrite", is_flag=True, help="allow writing into a folder holding a run")
-@click.option("--resume", "resume_dir", type=click.Path(path_type=Path), default=None,
+@click.option("--resume", "resume_dir", type=click.Path(), default=None,
               metavar="DIR", help="continue the run in results folder DIR from its checkpoint "
               "(--set may change time.end_time, output.* and health.*)")
 @click.option("--quiet", "-q", is_flag=True, help="no progress bar, summary or warnings")
 @click.option("--verbose", "-v", is_flag=True, help="also print the run log's per-frame lines")
-def run(case: str | None, settings: tuple[str, ...], out_dir: Path | None, overwrite: bool,
-        resume_dir: Path | None, quiet: bool, verbose: bool) -> None:
+def run(case: str | None, settings: tuple[str, ...], out_dir: str | None, overwrite: bool,
+        resume_dir: str | None, quiet: bool, verbose: bool) -> None:
     """Run CASE: a built-in case name (see `mpsflow cases`) or a TOML case file.
 
     With --resume DIR (and no CASE), continue the run in DIR from its checkpoint.
@@ -195,15 +246,16 @@ def run(case: str | None, settings: tuple[str, ...], out_dir: Path | None, overw
                 if case is not None or out_dir is not None:
                     raise ConfigError("--resume DIR continues the run in DIR: give no CASE and "
                                       "no --out")
-                sim = Simulation.resume(resume_dir, list(settings))
-                out = resume_dir
+                out = _path(resume_dir, "--resume")
+                sim = Simulation.resume(out, list(settings))
             elif case is None:
                 raise ConfigError("give a CASE (see `mpsflow cases`) or --resume DIR")
             else:
+                given = _path(out_dir, "--out")
                 config = _load(case, settings)
                 sim = Simulation(config)
-                out = out_dir if out_dir is not None else _default_out(config.name,
-                                                                       config.numerics.source)
+                out = given if given is not None else _default_out(config.name,
+                                                                   config.numerics.source)
             callbacks = [] if quiet else [ProgressDisplay(sim.config.time.end_time)]
             if not quiet:
                 what = (f"resuming at step {sim.step_count}, t = {sim.time:.6g} s"
@@ -215,14 +267,17 @@ def run(case: str | None, settings: tuple[str, ...], out_dir: Path | None, overw
             with _console_log(quiet, verbose), _stop_on_signals(sim):
                 result = sim.run(writer=writer, callbacks=callbacks)
         except ConfigError as exc:
-            _fail(str(exc))
+            _fail(exc.cli)
         except SimulationError as exc:
             snap = sim.last_good if sim is not None else None
             saved = (f"; last good state (step {snap.step}, t = {snap.time:.6g} s) saved: "
                      f"mpsflow run --resume {out}" if snap is not None and out is not None else "")
             _fail(f"{exc}{saved}", status=3)
         except OSError as exc:
-            _fail(f"{exc.filename or ''}: {exc.strerror or exc}")
+            _fail(_os_error(exc))
+        except MemoryError:
+            _fail("out of memory: the case needs more memory than this machine has; use "
+                  "fewer particles")
         except KeyboardInterrupt:
             saved = out is not None and (out / "checkpoint.npz").exists()
             _fail("interrupted" + (f"; last good state saved: mpsflow run --resume {out}"
@@ -261,7 +316,7 @@ def show_config(case: str, settings: tuple[str, ...]) -> None:
     try:
         config = _load(case, settings)
     except ConfigError as exc:
-        _fail(str(exc))
+        _fail(exc.cli)
     click.echo(tomli_w.dumps(to_dict(config)), nl=False)
 
 
@@ -285,19 +340,22 @@ def _times(text: str | None) -> list[float] | None:
 @click.option("--probe-field", "probe_fields", multiple=True, default=("pressure",),
               show_default=True, help="probe field to plot (repeatable): pressure, source, "
               "divergence, pnd, or with _nearest")
-@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
+@click.option("--out", "out_dir", type=click.Path(), default=None,
               help="folder of the PNG files (default: RUN_DIR/plots)")
 def plot(run_dir: Path, field: str, times: str | None, probe_fields: tuple[str, ...],
-         out_dir: Path | None) -> None:
+         out_dir: str | None) -> None:
     """Plot the probe series and particle snapshots of the run in RUN_DIR as PNG files."""
     from . import plotting
 
     try:
+        out = _path(out_dir, "--out")
         written = []
         if (run_dir / "probes.csv").exists():
-            written += plotting.plot_probes(run_dir, probe_fields, out_dir)
-        written += plotting.plot_snapshots(run_dir, field, _times(times), out_dir)
-    except (ConfigError, ValueError) as exc:
+            written += plotting.plot_probes(run_dir, probe_fields, out)
+        written += plotting.plot_snapshots(run_dir, field, _times(times), out)
+    except ConfigError as exc:
+        _fail(exc.cli)
+    except ValueError as exc:
         _fail(str(exc))
     except OSError as exc:
         _fail(str(exc))
@@ -313,15 +371,16 @@ def plot(run_dir: Path, field: str, times: str | None, probe_fields: tuple[str, 
               help="frames per second")
 @click.option("--max-frames", default=200, show_default=True, type=click.IntRange(1),
               help="most frames in the GIF (evenly spread)")
-@click.option("--out", "out_file", type=click.Path(path_type=Path), default=None,
+@click.option("--out", "out_file", type=click.Path(), default=None,
               help="GIF file (default: RUN_DIR/run_<field>.gif)")
-def animate(run_dir: Path, field: str, fps: int, max_frames: int, out_file: Path | None
+def animate(run_dir: Path, field: str, fps: int, max_frames: int, out_file: str | None
             ) -> None:
     """Write a GIF animation of the frames of the run in RUN_DIR."""
     from . import plotting
 
     try:
-        path = plotting.animate(run_dir, field, out_file, fps=fps, max_frames=max_frames)
+        path = plotting.animate(run_dir, field, _path(out_file, "--out"), fps=fps,
+                                max_frames=max_frames)
     except (ValueError, OSError) as exc:
         _fail(str(exc))
     click.echo(str(path))
@@ -345,11 +404,15 @@ def info(run_dir: Path) -> None:
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
               help="study folder (default: studies/<name>); rerunning resumes it")
 @click.option("--reduced", is_flag=True, help="coarse, short version (minutes, for checks)")
-@click.option("--workers", type=int, default=None, help="parallel runs (default: all cores)")
+@click.option("--workers", type=int, default=None,
+              help="parallel runs in the process pool (default: all cores)")
 @click.option("--experiment", type=click.Path(path_type=Path), default=None,
               help="measured data to overlay (dam-break-formulas: CSV time,pressure)")
+@click.option("--cluster", metavar="ADDRESS", default=None,
+              help="run on the dask.distributed scheduler at ADDRESS, or local:N "
+              "(N single-threaded workers here); needs mpsflow[cluster]")
 def study(name: str | None, out_dir: Path | None, reduced: bool, workers: int | None,
-          experiment: Path | None) -> None:
+          experiment: Path | None, cluster: str | None) -> None:
     """Run (or resume) study NAME and write its figures and tables; no NAME lists the studies."""
     from .studies import STUDIES, run_study
 
@@ -362,10 +425,11 @@ def study(name: str | None, out_dir: Path | None, reduced: bool, workers: int | 
     out = out_dir if out_dir is not None else Path("studies") / (
         name + ("-reduced" if reduced else ""))
     progress = Progress(TextColumn(f"[bold]{name}"), BarColumn(),
-                        TextColumn("{task.completed}/{task.total} runs  {task.fields[last]}"),
+                        TextColumn("{task.completed}/{task.total} runs, "
+                                   "{task.fields[running]} running  {task.fields[last]}"),
                         TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
                         console=console)
-    task = progress.add_task("study", total=None, last="")
+    task = progress.add_task("study", total=None, last="", running=0)
 
     def report(done: int, total: int, label: str) -> None:
         # the bar appears with the first run, so an error found before (an experiment
@@ -374,15 +438,18 @@ def study(name: str | None, out_dir: Path | None, reduced: bool, workers: int | 
             progress.start()
         progress.update(task, completed=done, total=total, last=label)
 
+    def running(count: int) -> None:
+        progress.update(task, running=count)
+
     try:
         try:
             files = run_study(name, out, reduced=reduced, workers=workers, progress=report,
-                              experiment=experiment)
+                              experiment=experiment, cluster=cluster, running=running)
         finally:
             if progress.live.is_started:
                 progress.stop()
     except ConfigError as exc:
-        _fail(str(exc))
+        _fail(exc.cli)
     except KeyboardInterrupt:
         _fail(f"interrupted; rerun the same command to resume ({out})", status=130)
     for path in files:
@@ -440,7 +507,7 @@ def bench(sizes: str, threads: str | None, steps: int, warmup: int, repeat: int,
         overrides = {".".join(path): value for path, value in map(parse_override, settings)}
         case_config(case_name, overrides)
     except ConfigError as exc:
-        _fail(str(exc))
+        _fail(exc.cli)
     if checkpoint is not None:
         from . import checkpoint as _checkpoint
         from .io import read_checkpoint

@@ -17,10 +17,12 @@ import functools
 import re
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from types import UnionType
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import numpy as np
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -30,6 +32,7 @@ from pydantic import (
     model_validator,
 )
 
+from . import memory
 from .methods import (
     COLLISION_MODELS,
     DENSITY_MODELS,
@@ -52,29 +55,69 @@ MIN_PARTICLES_ACROSS: int = 3
 MAX_FLUID_PARTICLES: int = 50_000_000
 
 
+#: Largest magnitude of a coordinate or length (m): a case spans at most thousands of km.
+MAX_LENGTH: float = 1e6
+#: Largest magnitude of a velocity component (m/s), far beyond incompressible flow.
+MAX_SPEED: float = 1e4
+#: Largest magnitude of a gravity component (m/s^2), about 1000 g.
+MAX_ACCELERATION: float = 1e4
+#: Smallest non-zero output interval (s): a schedule finer than this would stall a step.
+MIN_INTERVAL: float = 1e-6
+
+
 class ConfigError(ValueError):
-    """A configuration that cannot run; ``str(err)`` is a one-line explanation."""
+    """A configuration that cannot run; ``str(err)`` is a one-line explanation in the terms
+    of the Python API, ``cli`` the same line in the command line's terms (its flags), which
+    is ``str(err)`` where they do not differ."""
+
+    def __init__(self, message: str, cli: str | None = None) -> None:
+        super().__init__(message)
+        self.cli = message if cli is None else cli
 
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_default=True, allow_inf_nan=False)
 
 
-Vector = Annotated[list[float], Field(min_length=2, max_length=3)]
+def _within(low: float, high: float, unit: str) -> AfterValidator:
+    """A check that a number (or None) lies in the sensible range [low, high] (in ``unit``).
+
+    It runs after the field's own bounds, whose messages it leaves as they are; the range
+    keeps every derived quantity (particle counts, dt, the PPE's right-hand side) finite
+    and representable.
+    """
+    def check(value: float | None) -> float | None:
+        if value is not None and not low <= value <= high:
+            raise ValueError(f"outside the sensible range {low:g} to {high:g} {unit}")
+        return value
+
+    return AfterValidator(check)
+
+
+Vector = Annotated[list[Annotated[float, _within(-MAX_LENGTH, MAX_LENGTH, "m")]],
+                   Field(min_length=2, max_length=3)]
+Velocity = Annotated[list[Annotated[float, _within(-MAX_SPEED, MAX_SPEED, "m/s")]],
+                     Field(min_length=2, max_length=3)]
+Acceleration = Annotated[list[Annotated[float, _within(-MAX_ACCELERATION, MAX_ACCELERATION,
+                                                         "m/s^2")]],
+                         Field(min_length=2, max_length=3)]
 
 
 class Physics(_Model):
     """Physical constants."""
 
-    density: float = Field(1000.0, gt=0, description="reference density rho0 (kg/m^3)")
-    gravity: Vector = Field([0.0, -9.81], description="gravity vector (m/s^2)")
-    viscosity: float = Field(1.0e-6, ge=0, description="kinematic viscosity nu (m^2/s)")
+    density: Annotated[float, _within(1e-3, 1e6, "kg/m^3")] = Field(
+        1000.0, gt=0, description="reference density rho0 (kg/m^3)")
+    gravity: Acceleration = Field([0.0, -9.81], description="gravity vector (m/s^2)")
+    viscosity: Annotated[float, _within(0.0, 10.0, "m^2/s")] = Field(
+        1.0e-6, ge=0, description="kinematic viscosity nu (m^2/s)")
 
 
 class Particles(_Model):
     """Resolution: the spacing l0 directly, or a target total particle count."""
 
-    spacing: float | None = Field(None, gt=0, description="particle spacing l0 (m)")
+    spacing: Annotated[float | None, _within(1e-6, 100.0, "m")] = Field(
+        None, gt=0, description="particle spacing l0 (m)")
     target_count: int | None = Field(
         None, gt=0, le=50_000_000,
         description="total particles (fluid + wall + dummy) from which l0 is derived")
@@ -91,7 +134,8 @@ class Fluid(_Model):
 
     lower: Vector = Field(description="lower corner (m)")
     upper: Vector = Field(description="upper corner (m)")
-    velocity: Vector | None = Field(None, description="initial velocity (m/s); default at rest")
+    velocity: Velocity | None = Field(None,
+                                      description="initial velocity (m/s); default at rest")
 
 
 class Tank(_Model):
@@ -117,7 +161,7 @@ class Probe(_Model):
 
     name: str = Field(pattern=r"^[A-Za-z][A-Za-z0-9_-]*$", description="probe name")
     position: Vector = Field(description="position (m); a sensor's centre on a wall's inner face")
-    sensor_size: float | None = Field(
+    sensor_size: Annotated[float | None, _within(0.0, MAX_LENGTH, "m")] = Field(
         None, gt=0, description="sensor face size (m): average the wall-adjacent particles "
         "within sensor_size/2 of the position along the wall; default: kernel average")
     sensor_normal: Vector | None = Field(
@@ -137,7 +181,8 @@ class HeightGauge(_Model):
 
     name: str = Field(pattern=r"^[A-Za-z][A-Za-z0-9_-]*$", description="gauge name")
     position: Vector = Field(description="base point of the gauge, on the floor (m)")
-    width: float | None = Field(None, gt=0, description="width of the strip (m); default 2 l0")
+    width: Annotated[float | None, _within(0.0, MAX_LENGTH, "m")] = Field(
+        None, gt=0, description="width of the strip (m); default 2 l0")
 
 
 class Domain(_Model):
@@ -145,7 +190,8 @@ class Domain(_Model):
 
     lower: Vector | None = Field(None, description="lower corner (m)")
     upper: Vector | None = Field(None, description="upper corner (m)")
-    margin: float = Field(0.1, ge=0, description="margin added to the default box (m)")
+    margin: Annotated[float, _within(0.0, MAX_LENGTH, "m")] = Field(
+        0.1, ge=0, description="margin added to the default box (m)")
 
 
 def _choice(registry: Registry, default: str) -> Any:
@@ -247,12 +293,14 @@ def _option_adapter(opt: Option) -> TypeAdapter:
 class Time(_Model):
     """Time stepping."""
 
-    end_time: float = Field(1.0, gt=0, description="simulated end time (s); the run ends with "
-                            "the first step that reaches it (steps are not shortened)")
+    end_time: Annotated[float, _within(0.0, 1e6, "s")] = Field(
+        1.0, gt=0, description="simulated end time (s); the run ends with "
+        "the first step that reaches it (steps are not shortened)")
     courant: float = Field(0.2, gt=0, le=1, description="Courant number C: dt <= C l0 / u_max")
-    dt_max: float | None = Field(
+    dt_max: Annotated[float | None, _within(1e-9, 10.0, "s")] = Field(
         None, gt=0, description="largest dt (s); default 0.01 s/m x l0")
-    dt_fixed: float | None = Field(None, gt=0, description="fixed dt (s), overrides adaptive dt")
+    dt_fixed: Annotated[float | None, _within(1e-9, 10.0, "s")] = Field(
+        None, gt=0, description="fixed dt (s), overrides adaptive dt")
     dt_control: DtControl = Field(
         "courant", description="adaptive dt: courant (the limit min(C l0 / u_max, dt_max)), "
         "smoothed (rises by at most dt_growth per step) or quantised (levels dt_max / 2^k)")
@@ -265,8 +313,10 @@ class Solver(_Model):
 
     method: str = _choice(SOLVERS, "cg")
     preconditioner: str = _choice(PRECONDITIONERS, "amg")
-    rtol: float = Field(1e-8, gt=0, lt=1, description="relative residual tolerance")
-    max_iterations: int = Field(2000, gt=0, description="iteration limit")
+    rtol: Annotated[float, _within(1e-15, 1.0, "(below it the residual is round-off)")] = Field(
+        1e-8, gt=0, lt=1, description="relative residual tolerance")
+    max_iterations: Annotated[int, _within(1, 1e6, "iterations")] = Field(
+        2000, gt=0, description="iteration limit")
 
     @field_validator("method", "preconditioner")
     @classmethod
@@ -281,6 +331,13 @@ class Output(_Model):
     probe_interval: float = Field(0.001, ge=0, description="probe interval (s); 0: every step")
     checkpoint_interval: float = Field(
         0.1, ge=0, description="checkpoint interval (s of simulated time); 0: only at the end")
+
+    @field_validator("frame_interval", "probe_interval", "checkpoint_interval")
+    @classmethod
+    def _interval(cls, value: float) -> float:
+        if 0.0 < value < MIN_INTERVAL:
+            raise ValueError(f"allowed: 0 or at least {MIN_INTERVAL:g} s")
+        return value
 
 
 class Health(_Model):
@@ -324,6 +381,18 @@ class CaseConfig(_Model):
     output: Output = Field(default_factory=Output)
     health: Health = Field(default_factory=Health)
 
+    @model_validator(mode="before")
+    @classmethod
+    def _numbers_are_numbers(cls, data: Any) -> Any:
+        found = _number_as_text(cls, data, ())
+        if found is not None:
+            where, value = found
+            what = "a boolean" if isinstance(value, bool) else "text"
+            raise ConfigError(f"{_format_loc(where)} = {value!r}: expected a number, got "
+                              f"{what}" + ("" if isinstance(value, bool) else
+                                           " (write it without quotes)"))
+        return data
+
     @model_validator(mode="after")
     def _geometry(self) -> CaseConfig:
         d = self.dimension
@@ -363,6 +432,25 @@ class CaseConfig(_Model):
                 if all(ol <= fl and fh <= oh for fl, fh, ol, oh in
                        zip(f.lower, f.upper, o.lower, o.upper, strict=True)):
                     raise ConfigError(f"fluid.{i} lies entirely inside obstacles.{k}")
+        for group, items, what in (("fluid", self.fluid, "particles"),
+                                   ("obstacles", self.obstacles, "wall particles")):
+            for j, b in enumerate(items):
+                for i, a in enumerate(items[:j]):
+                    if _overlap(a, b):
+                        raise ConfigError(
+                            f"{group}.{j} = {b.lower}..{b.upper}: overlaps {group}.{i} = "
+                            f"{a.lower}..{a.upper}; their {what} would coincide (make the "
+                            "boxes touch at most)")
+        if self.tank is not None:
+            t = self.tank
+            for k, o in enumerate(self.obstacles):
+                inside = all(tl - 1e-12 <= lo and hi <= th + 1e-12 for lo, hi, tl, th in
+                             zip(o.lower, o.upper, t.lower, t.upper, strict=True))
+                if _overlap(o, t) and not inside:
+                    raise ConfigError(
+                        f"obstacles.{k} = {o.lower}..{o.upper}: reaches through the tank "
+                        f"interior's faces {t.lower}..{t.upper} into its walls (their wall "
+                        "particles would coincide)")
         if self.particles.spacing is not None:
             self.check_spacing(self.particles.spacing)
         lower, upper = self.domain_box()
@@ -394,11 +482,12 @@ class CaseConfig(_Model):
 
     def check_spacing(self, l0: float) -> None:
         """Raise ConfigError if spacing ``l0`` gives too few particles across or too many in all."""
-        volume = sum(float(np.prod(np.subtract(f.upper, f.lower))) for f in self.fluid)
-        if volume / l0**self.dimension > MAX_FLUID_PARTICLES:
+        count = self.fluid_particle_estimate(l0)
+        if count > MAX_FLUID_PARTICLES:
+            volume = sum(float(np.prod(np.subtract(f.upper, f.lower))) for f in self.fluid)
             raise ConfigError(
                 f"particles.spacing = {l0:g}: would create about "
-                f"{volume / l0**self.dimension:.3g} fluid particles; allowed: at most "
+                f"{count:.3g} fluid particles; allowed: at most "
                 f"{MAX_FLUID_PARTICLES:,} (spacing >= "
                 f"{(volume / MAX_FLUID_PARTICLES) ** (1 / self.dimension):.3g} m)")
         for i, f in enumerate(self.fluid):
@@ -409,6 +498,33 @@ class CaseConfig(_Model):
                     f"({thinnest:g} m thin); allowed: at most "
                     f"{thinnest / MIN_PARTICLES_ACROSS:g} m "
                     f"({MIN_PARTICLES_ACROSS} particles across)")
+
+    def check_memory(self, available: float | None = None) -> None:
+        """Raise ConfigError if the case's particles would need more memory than
+        ``available`` bytes (default: the machine's physical memory), estimated from the
+        target count or the fluid blocks' volume / l0^d before any particle is placed
+        (:func:`mpsflow.memory.peak_bytes`)."""
+        if self.particles.spacing is not None:
+            key, value = "particles.spacing", self.particles.spacing
+            count = self.fluid_particle_estimate(value)
+        else:
+            key, value = "particles.target_count", self.particles.target_count or 0
+            count = float(value)
+        have = memory.physical_memory() if available is None else available
+        needed = memory.peak_bytes(count, self.dimension)
+        if have is not None and needed > have:
+            raise ConfigError(
+                f"{key} = {value}: about {count:.3g} particles would need about "
+                f"{needed / 1e9:.3g} GB of memory "
+                f"({memory.BYTES_PER_PARTICLE[self.dimension]:,} bytes each), more than "
+                f"the {have / 1e9:.3g} GB of this machine; use fewer particles")
+
+    def fluid_particle_estimate(self, l0: float) -> float:
+        """About how many fluid particles spacing ``l0`` gives: the blocks' volume / l0^d
+        (inf where that exceeds a float, never an overflow or a division by zero)."""
+        volume = sum(float(np.prod(np.subtract(f.upper, f.lower))) for f in self.fluid)
+        with np.errstate(over="ignore", under="ignore", divide="ignore"):
+            return float(np.float64(volume) / np.float64(l0) ** self.dimension)
 
     def reference_speed(self) -> float:
         """Expected largest fluid speed sqrt(|u0|_max^2 + 2 |g| H) (m/s).
@@ -483,6 +599,69 @@ def _unwrap(annotation: Any) -> Any:
 
 def _format_loc(loc: tuple[Any, ...]) -> str:
     return ".".join(str(p) for p in loc)
+
+
+def _overlap(a: Any, b: Any) -> bool:
+    """Whether the boxes ``a`` and ``b`` (``lower``, ``upper``) share a volume (not only a
+    face; a tolerance of 1e-12 m)."""
+    return all(min(ah, bh) - max(al, bl) > 1e-12 for al, ah, bl, bh in
+               zip(a.lower, a.upper, b.lower, b.upper, strict=True))
+
+
+def _numeric_kind(annotation: Any) -> str | None:
+    """"number" for a float or int field (optional or not), "numbers" for a list of them,
+    else None."""
+    if get_origin(annotation) in (Union, UnionType):
+        args = [a for a in get_args(annotation) if a is not type(None)]
+        if len(args) != 1:
+            return None
+        annotation = args[0]
+    if get_origin(annotation) is Annotated:
+        annotation = get_args(annotation)[0]
+    if annotation in (float, int):
+        return "number"
+    if get_origin(annotation) is list and _numeric_kind(get_args(annotation)[0]) == "number":
+        return "numbers"
+    return None
+
+
+def _number_as_text(model: type[BaseModel], data: Any, loc: tuple[Any, ...]
+                    ) -> tuple[tuple[Any, ...], Any] | None:
+    """The first place in the raw mapping ``data`` of ``model`` where a number is expected
+    but a boolean or a text that reads as a number is given (pydantic would convert both
+    silently), as (location, value); None if there is none. Other text is left to
+    pydantic's own message. ``[numerics]`` is left to its components' validators."""
+    if not isinstance(data, dict) or model is Numerics:
+        return None
+    for name, field in model.model_fields.items():
+        if name not in data:
+            continue
+        value, where = data[name], (*loc, name)
+        kind = _numeric_kind(field.annotation)
+        items: list[tuple[tuple[Any, ...], Any]] = []
+        if kind == "number":
+            items = [(where, value)]
+        elif kind == "numbers" and isinstance(value, list):
+            items = [((*where, k), v) for k, v in enumerate(value)]
+        for at, v in items:
+            if isinstance(v, bool) or (isinstance(v, str) and _reads_as_number(v)):
+                return at, v
+        inner = _unwrap(field.annotation)
+        if isinstance(inner, type) and issubclass(inner, BaseModel):
+            values = list(enumerate(value)) if isinstance(value, list) else [(None, value)]
+            for k, v in values:
+                found = _number_as_text(inner, v, where if k is None else (*where, k))
+                if found is not None:
+                    return found
+    return None
+
+
+def _reads_as_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def format_validation_error(exc: ValidationError, model: type[BaseModel] = CaseConfig) -> str:
@@ -580,9 +759,14 @@ def load_toml(path: str | Path) -> dict[str, Any]:
     """Read a TOML case file into a mapping; raise ConfigError on unreadable or invalid TOML."""
     p = Path(path)
     try:
-        return tomllib.loads(p.read_text())
+        return tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"case file {str(p)!r} not found") from None
+    except OSError as exc:  # a folder, no permission, a read error
+        raise ConfigError(f"{exc.filename or p}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not a TOML text file (not UTF-8: byte {exc.start} is "
+                          f"{exc.object[exc.start:exc.start + 1]!r})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: invalid TOML: {exc}") from None
 

@@ -20,6 +20,8 @@ event kind                 trigger
                            ``health.ppe_unconverged = "stop"``
 ``wall_crossing``          a fluid particle beyond the centre line of the tank's first wall
                            layer (warning, first occurrence; counted in the summary)
+``numerical_failure``      the step's arithmetic failed: a division by zero, an overflow,
+                           a singular matrix (fatal)
 ========================= ============================================================
 
 The monitor never writes files; :class:`~mpsflow.simulation.Simulation` keeps the
@@ -264,6 +266,15 @@ class HealthMonitor:
             "non_finite", step, time,
             f"{_when(step, time)}: non-finite {what} at {bad.size} particles "
             f"(ids {ids}, first at {pos})", True, [int(i) for i in ids], pos))
+
+    def check_numerics(self, step: int, time: float, error: Exception) -> None:
+        """Raises for the numerical failure ``error`` (a division by zero, an overflow, a
+        singular matrix) met inside step ``step``, which would end at ``time``."""
+        self._fail(HealthEvent(
+            "numerical_failure", step, time,
+            f"{_when(step, time)}: numerical failure inside the step "
+            f"({type(error).__name__}: {str(error) or 'no details'}); a smaller time.courant "
+            "or time.dt_max, or another solver.method, may avoid it", True))
 
     def check_step(self, state: ParticleState, step: int, time: float, converged: bool,
                    iterations: int, residual: float, lost: int,

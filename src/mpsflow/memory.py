@@ -18,6 +18,10 @@ library in it. So importing or running mpsflow does not apply it; the command li
 once, before its first large run. The environment variable
 ``MPSFLOW_KEEP_FREED_MEMORY=0`` makes the call do nothing. Other C libraries than glibc
 are left alone.
+
+:func:`peak_bytes` estimates a run's peak memory from its particle count before any
+particle is placed, and :func:`physical_memory` says what the machine has, so that a
+case too large for the machine is refused at once instead of paging for minutes.
 """
 
 from __future__ import annotations
@@ -35,6 +39,25 @@ _M_MMAP_MAX = -4
 _TRIM_NEVER = 2**31 - 1  # the largest value mallopt takes (an int), 2 GiB
 
 _applied: bool | None = None
+
+#: Peak bytes per particle of a run, by dimension: 2D as measured at a million particles
+#: (1,500-1,800, docs/performance.md) rounded up; 3D four times that (a particle has
+#: about four times as many neighbours within the same radii, in units of l0).
+BYTES_PER_PARTICLE: dict[int, int] = {2: 2_000, 3: 8_000}
+
+
+def peak_bytes(particles: float, dimension: int) -> float:
+    """Estimated peak memory (bytes) of a run of ``particles`` particles in ``dimension``
+    space dimensions (the case's own arrays, lists and PPE; not the process's base)."""
+    return float(particles) * BYTES_PER_PARTICLE[dimension]
+
+
+def physical_memory() -> int | None:
+    """The machine's physical memory in bytes (None where the system does not say)."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):  # no sysconf (Windows), or no such name
+        return None
 
 
 def keep_freed_memory() -> bool:

@@ -160,6 +160,9 @@ def results_writer(sim: RunView, out_dir: str | Path | None = None, overwrite: b
     """The writer of ``sim``'s results into ``out_dir``, by default the folder ``sim``
     was resumed from; into that folder it continues the run there (its entries of the
     checkpoint, ``sim.resume_writer_state``). ``overwrite`` lets it replace another run."""
+    if isinstance(out_dir, str) and not out_dir.strip():  # Path("") would be the current folder
+        raise ConfigError(f"out_dir {out_dir!r}: empty; give a folder",
+                          cli=f"--out {out_dir!r}: empty; give a folder")
     target = Path(out_dir) if out_dir is not None else sim.resume_dir
     if target is None:
         raise ValueError("no results folder: give out_dir (the simulation was not resumed)")
@@ -199,11 +202,13 @@ class ResultsWriter:
         """
         out = self.out_dir
         if out.exists() and not out.is_dir():
-            raise ConfigError(f"--out {str(out)!r}: exists and is not a folder")
+            raise ConfigError(f"out_dir {str(out)!r}: exists and is not a folder",
+                              cli=f"--out {str(out)!r}: exists and is not a folder")
         if self.resume is None and not self.overwrite and any(
                 (out / m).exists() for m in RUN_MARKERS):
-            raise ConfigError(f"--out {str(out)!r}: folder holds another run; choose another "
-                              "folder or pass --overwrite")
+            why = "folder holds another run; choose another folder or pass"
+            raise ConfigError(f"out_dir {str(out)!r}: {why} overwrite=True",
+                              cli=f"--out {str(out)!r}: {why} --overwrite")
         (out / "frames").mkdir(parents=True, exist_ok=True)
         io.write_toml(out / "config.toml", to_dict(sim.config))
         interval = sim.config.output.checkpoint_interval
@@ -319,21 +324,40 @@ class ResultsWriter:
         """Take the schedule of ``self.resume`` (what :meth:`state` returned; a checkpoint
         without it, such as :meth:`~mpsflow.simulation.Simulation.save_checkpoint`'s,
         starts with no frames and rows), checked: one time per frame name, names of
-        frames in ``frames/``, one length of every step column."""
+        frames in ``frames/``, frame times rising to at most the checkpoint's time, one
+        length of every step column, the steps numbered one by one up to the checkpoint's
+        step, their times finite and rising to at most its time, whole counts >= 0."""
         state: dict[str, Any] = {
             "frame_times": np.zeros(0), "frame_names": np.zeros(0, dtype=str),
             "next_frame": sim.time, "next_checkpoint": np.inf,
             **{f"steps.{name}": np.zeros(0) for name in STEP_COLUMNS}, **(self.resume or {})}
-        times = entry(state, "frame_times", np.float64, (None,), low=0.0, finite=True)
+        times = entry(state, "frame_times", np.float64, (None,), low=0.0, high=sim.time,
+                      finite=True)
+        if np.any(np.diff(times) < 0.0):
+            raise StateError("frame_times", "holds times that do not rise")
         names = entry(state, "frame_names", str, times.shape).tolist()
         if not all(_FRAME_NAME.fullmatch(n) for n in names):
             raise StateError("frame_names", "holds a name that is no frames/frame_NNNNNN.vtu")
         self.frames = list(zip(times.tolist(), names, strict=True))
-        self.next_frame = float(entry(state, "next_frame", np.float64, finite=True))
-        self.next_checkpoint = float(entry(state, "next_checkpoint", np.float64, low=0.0))
+        self.next_frame = float(entry(state, "next_frame", np.float64, low=0.0, finite=True))
+        self.next_checkpoint = float(entry(state, "next_checkpoint", np.float64, low=0.0,
+                                           nan=False))
         rows = entry(state, "steps.step", np.float64, (None,)).shape
-        for name in STEP_COLUMNS:
-            values = entry(state, f"steps.{name}", np.float64, rows)
+        columns = {name: entry(state, f"steps.{name}", np.float64, rows,
+                               low=0.0 if name in _INT_COLUMNS else None,
+                               finite=name in _INT_COLUMNS or name in ("time", "dt"))
+                   for name in STEP_COLUMNS}
+        for name in _INT_COLUMNS:
+            if np.any(columns[name] != np.round(columns[name])):
+                raise StateError(f"steps.{name}", "holds a count that is not a whole number")
+        step, t = columns["step"], columns["time"]
+        if step.size and (np.any(np.diff(step) != 1.0) or step[-1] != sim.step_count):
+            raise StateError("steps.step", f"does not number the steps one by one up to the "
+                             f"checkpoint's step {sim.step_count}")
+        if np.any(np.diff(t) < 0.0) or np.any(t > sim.time) or np.any(t < 0.0):
+            raise StateError("steps.time", f"holds times that do not rise to at most the "
+                             f"checkpoint's time {sim.time:.6g} s")
+        for name, values in columns.items():
             self.steps[name] = (values.astype(np.int64).tolist() if name in _INT_COLUMNS
                                 else values.tolist())
 

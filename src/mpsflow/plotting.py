@@ -9,7 +9,11 @@ alone, so a notebook keeps its own); no physics module imports this one.
 * :func:`plot_snapshots`: one PNG per chosen time, fluid particles coloured by a
   field on a colour scale fixed across the snapshots, wall and dummy particles grey.
 * :func:`animate`: a GIF of the frames (matplotlib's PillowWriter).
-* :func:`run_info`: the run summary as text lines.
+* :func:`run_info`: the run summary as text lines (for a run without a summary, one
+  killed say, what its checkpoint holds).
+
+A damaged results folder (a file that is not what the run writes, a frame missing)
+raises ValueError or FileNotFoundError with one line naming the file.
 """
 
 from __future__ import annotations
@@ -85,10 +89,21 @@ def _field_values(frame: dict[str, np.ndarray], field: str) -> np.ndarray:
 
 def _load_frames(selected: Sequence[tuple[float, Path]], field: str
                  ) -> list[tuple[float, dict[str, np.ndarray], np.ndarray]]:
+    """The frames ``selected`` with the values of ``field``, checked: points (N, 3), and a
+    kind and the field's values for each of them."""
     loaded = []
     for t, path in selected:
         frame = io.read_frame(path)
-        loaded.append((t, frame, _field_values(frame, field)))
+        points = frame.get("points", np.zeros((0, 0)))
+        n = points.shape[0]
+        if points.ndim != 2 or points.shape[1] != 3 or "kind" not in frame or (
+                field == "speed" and "velocity" not in frame):
+            raise ValueError(f"{path}: not a frame of mpsflow (points, kind"
+                             + (", velocity" if field == "speed" else "") + ")")
+        values = _field_values(frame, field)
+        if frame["kind"].shape != (n,) or values.shape != (n,):
+            raise ValueError(f"{path}: kind or {field} does not hold one value per particle")
+        loaded.append((t, frame, values))
     return loaded
 
 
@@ -119,7 +134,7 @@ def _snapshot_size(extent: tuple[np.ndarray, np.ndarray]) -> tuple[float, float]
 def _spacing(run_dir: Path) -> float | None:
     try:
         return float(json.loads((run_dir / "summary.json").read_text())["spacing"])
-    except (OSError, KeyError, ValueError):
+    except (OSError, KeyError, ValueError, TypeError):
         return None
 
 
@@ -160,6 +175,8 @@ def plot_snapshots(run_dir: str | Path, field: str = "pressure",
     run_dir = Path(run_dir)
     out = Path(out_dir) if out_dir is not None else run_dir / "plots"
     loaded = _load_frames(select_frames(frame_list(run_dir), times), field)
+    if not loaded:
+        raise ValueError(f"{run_dir / 'run.pvd'}: lists no frames")
     vrange = _colour_range(loaded)
     extent = _extent(loaded)
     spacing = _spacing(run_dir)
@@ -190,9 +207,12 @@ def plot_probes(run_dir: str | Path, fields: Sequence[str] = ("pressure",),
     if not path.exists():
         raise FileNotFoundError(f"{path}: the run recorded no probes")
     table = io.read_csv(path)
+    numeric = [c for c, v in table.items() if v.dtype.kind in "iuf"]
+    if "time" not in numeric:
+        raise ValueError(f"{path}: no numeric time column (not a probe table of mpsflow)")
     written = []
     for field in fields:
-        columns = [c for c in table if c.endswith(f".{field}")]
+        columns = [c for c in numeric if c.endswith(f".{field}")]
         if not columns:
             raise ValueError(f"probes.csv has no field {field!r}; available: "
                              + ", ".join(sorted({c.split('.', 1)[1] for c in table if '.' in c})))
@@ -253,8 +273,46 @@ def run_info(run_dir: str | Path) -> list[str]:
     run_dir = Path(run_dir)
     path = run_dir / "summary.json"
     if not path.exists():
+        if (run_dir / "checkpoint.npz").exists():
+            return _unfinished_info(run_dir)
         raise FileNotFoundError(f"{path}: no summary (is {run_dir} a results folder?)")
-    s = json.loads(path.read_text())
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(summary, dict):
+            raise TypeError(f"a JSON {type(summary).__name__}, not an object")
+        return _summary_lines(run_dir, summary)
+    except (ValueError, TypeError, KeyError, AttributeError) as exc:
+        raise ValueError(f"{path}: not a run summary of mpsflow ({type(exc).__name__}: "
+                         f"{exc})") from None
+
+
+def _unfinished_info(run_dir: Path) -> list[str]:
+    """The lines of :func:`run_info` for a run that wrote no summary (killed, or still
+    running): what its checkpoint says."""
+    path = run_dir / "checkpoint.npz"
+    data = io.read_checkpoint(path)
+    try:
+        config = json.loads(str(data["config"]))
+        # format 3 names the clock's entries clock.*; formats 1 and 2 do not
+        step = int(data["clock.step"] if "clock.step" in data else data["step"])
+        time = float(data["clock.time"] if "clock.time" in data else data["time"])
+        numerics = config.get("numerics", {})
+        lines = [
+            f"run:        {run_dir}",
+            "status:     unfinished (no summary.json: the run was killed or is still running)",
+            f"case:       {config.get('name')} (source {numerics.get('source')}, dimension "
+            f"{config.get('dimension')})",
+            f"spacing:    {config.get('particles', {}).get('spacing')} m",
+            f"checkpoint: step {step}, t = {time:.6g} s",
+        ]
+    except (ValueError, TypeError, KeyError, AttributeError) as exc:
+        raise ValueError(f"{path}: not a checkpoint of mpsflow ({type(exc).__name__}: "
+                         f"{exc})") from None
+    return [*lines, f"resume:     mpsflow run --resume {run_dir}"]
+
+
+def _summary_lines(run_dir: Path, s: dict[str, Any]) -> list[str]:
+    """The lines of :func:`run_info` for the summary ``s``."""
     counts = s.get("particles_initial", {})
     lines = [
         f"run:        {run_dir}",

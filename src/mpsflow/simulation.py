@@ -154,6 +154,7 @@ class Simulation:
     """A configured case: particles, scheme, probes, clock and the step loop."""
 
     def __init__(self, config: CaseConfig) -> None:
+        config.check_memory()  # before any particle is placed
         #: The fully resolved configuration (explicit spacing and dt_max).
         self.config: CaseConfig = resolve_config(config)
         l0 = self.config.particles.spacing
@@ -300,9 +301,10 @@ class Simulation:
         """
         run_dir = Path(run_dir)
         if not (run_dir / _checkpoint.CHECKPOINT_NAME).exists():
-            raise ConfigError(f"--resume {str(run_dir)!r}: no {_checkpoint.CHECKPOINT_NAME} in "
-                              "this folder (not a results folder, or the run wrote no "
-                              "checkpoint yet)")
+            why = (f"no {_checkpoint.CHECKPOINT_NAME} in this folder (not a results folder, "
+                   "or the run wrote no checkpoint yet)")
+            raise ConfigError(f"run_dir {str(run_dir)!r}: {why}",
+                              cli=f"--resume {str(run_dir)!r}: {why}")
         config = load_toml(run_dir / "config.toml")
         sim = cls.from_checkpoint(run_dir / _checkpoint.CHECKPOINT_NAME, overrides, config)
         sim.resume_dir = run_dir
@@ -391,7 +393,7 @@ class Simulation:
         if dt is None:
             dt = self.time_step()
             return self._step(dt, dt)
-        return self._step(dt, None)
+        return self._step(_positive_seconds("step(): dt", dt), None)
 
     def sort_particles(self) -> None:
         """Reorder the particles along the Z-curve of the neighbour search's cells (as a
@@ -417,6 +419,10 @@ class Simulation:
             health.check_non_finite(self.state, self.step_count + 1, self.time + dt,
                                     exc.indices, "position during the step (last finite "
                                     "position given)")
+            raise
+        except (ArithmeticError, np.linalg.LinAlgError) as exc:
+            # a division by zero, an overflow or a singular matrix: state is still the old one
+            health.check_numerics(self.step_count + 1, self.time + dt, exc)
             raise
         # before removing particles outside the domain, which would take NaN positions too
         screen = health.screen(self.state, self.step_count + 1, self.time + dt)
@@ -457,7 +463,8 @@ class Simulation:
         saves the last good state) and raises :class:`SimulationError`; so does a
         KeyboardInterrupt, which is re-raised.
         """
-        end = self.config.time.end_time if end_time is None else end_time
+        end = (self.config.time.end_time if end_time is None
+               else _positive_seconds("run(): end_time", end_time))
         if writer is not None and out_dir is not None:
             raise ValueError("give run() a writer or an out_dir, not both")
         if writer is None and (out_dir is not None or self.resume_dir is not None):
@@ -569,6 +576,18 @@ def _changed_key(new: Any, old: Any, prefix: str = "") -> str | None:
                 return found
         return None
     return None if new == old else prefix.rstrip(".")
+
+
+def _positive_seconds(name: str, value: Any) -> float:
+    """``value`` as a float, which must be a finite number of seconds > 0 (ValueError
+    naming ``name`` otherwise: a text or a boolean is no number)."""
+    try:
+        seconds = float(value)
+    except (TypeError, ValueError):
+        seconds = np.nan
+    if isinstance(value, bool | str) or not (np.isfinite(seconds) and seconds > 0.0):
+        raise ValueError(f"{name} = {value!r}: must be a finite number of seconds > 0")
+    return seconds
 
 
 def _next_multiple(t: float, interval: float) -> float:

@@ -52,12 +52,13 @@ class StateError(ValueError):
 
 def entry(state: Mapping[str, Any], key: str, dtype: type | str,
           shape: tuple[int | None, ...] = (), *, low: float | None = None,
-          high: float | None = None, finite: bool = False) -> np.ndarray:
+          high: float | None = None, finite: bool = False, nan: bool = True) -> np.ndarray:
     """``state[key]`` as an array of ``dtype``, checked.
 
     The stored dtype must cast safely to ``dtype`` (any text for a text dtype), the
     shape must match ``shape`` (None: any length along that axis), every value must lie
-    in ``[low, high]`` and, with ``finite``, be finite. Raises :class:`StateError`
+    in ``[low, high]`` and, with ``finite``, be finite; without ``nan``, no value may be
+    NaN (infinities are allowed unless ``finite``). Raises :class:`StateError`
     otherwise, KeyError for a missing entry.
     """
     value = np.asarray(state[key])
@@ -73,6 +74,8 @@ def entry(state: Mapping[str, Any], key: str, dtype: type | str,
     value = value if text else value.astype(want, copy=False)
     if finite and not np.all(np.isfinite(value)):
         raise StateError(key, "holds NaN or infinite values")
+    if not nan and np.any(np.isnan(value)):
+        raise StateError(key, "holds NaN values")
     if low is not None and np.any(value < low):
         raise StateError(key, f"holds values below {low}")
     if high is not None and np.any(value > high):

@@ -59,7 +59,8 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     to the yielded path. When the ``with`` block exits normally the temporary
     file is fsynced and atomically renamed onto ``path``; if the block raises,
     the temporary file is removed and ``path`` is left untouched. Missing
-    parent directories of ``path`` are created.
+    parent directories of ``path`` are created. An OSError that names no file (a
+    full disk met by a write, say) is raised again naming ``path``.
 
     Example::
 
@@ -75,9 +76,11 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
             raise FileNotFoundError(f"nothing was written to the temporary file {tmp}")
         _fsync_file(tmp)
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             tmp.unlink()
+        if isinstance(exc, OSError) and exc.filename is None and exc.errno is not None:
+            raise OSError(exc.errno, exc.strerror, str(target)) from exc
         raise
     _fsync_dir(target.parent)
 

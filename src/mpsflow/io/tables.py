@@ -90,14 +90,22 @@ def read_csv(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
 
     Leading lines starting with ``#`` are skipped. Each column becomes an
     int64 array if every entry is an integer, else float64 if every entry is a
-    number, else a string array. Columns of an empty table are float64.
+    number, else a string array. Columns of an empty table are float64. Raises
+    ValueError naming the file when it is not CSV text or its rows differ in length.
     """
-    with open(path, encoding="utf-8", newline="") as fh:
-        lines = fh.read().splitlines()
+    try:
+        with open(path, encoding="utf-8", newline="") as fh:
+            lines = fh.read().splitlines()
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not a CSV text file (not UTF-8 at byte {exc.start})"
+                         ) from None
     start = 0
     while start < len(lines) and lines[start].startswith("#"):
         start += 1
-    rows = [row for row in csv.reader(lines[start:]) if row]
+    try:
+        rows = [row for row in csv.reader(lines[start:]) if row]
+    except csv.Error as exc:
+        raise ValueError(f"{path}: not a CSV table ({exc})") from None
     if not rows:
         return {}
     names, body = rows[0], rows[1:]

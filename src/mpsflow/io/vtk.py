@@ -35,6 +35,7 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import meshio
+import meshio.vtu
 import numpy as np
 
 from mpsflow.io.atomic import atomic_path, atomic_write_text
@@ -149,27 +150,53 @@ def write_pvd(path: str | os.PathLike[str], frames: Sequence[tuple[float, str]])
 
 
 def read_pvd(path: str | os.PathLike[str]) -> list[tuple[float, Path]]:
-    """The ``(time, file)`` pairs of a PVD collection, files as paths next to the PVD file."""
-    root = ET.parse(path).getroot()
+    """The ``(time, file)`` pairs of a PVD collection, files as paths next to the PVD file.
+
+    Raises ValueError naming the file when it is not a PVD collection (not XML, a data
+    set without a file or a finite time), FileNotFoundError when it is missing.
+    """
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise ValueError(f"{os.fspath(path)}: not a ParaView collection (PVD) file "
+                         f"({exc})") from None
     base = Path(path).parent
-    return [(float(ds.get("timestep", "nan")), base / ds.get("file", ""))
-            for ds in root.iter("DataSet")]
+    frames = []
+    for ds in root.iter("DataSet"):
+        stamp, file = ds.get("timestep", ""), ds.get("file", "")
+        try:
+            time = float(stamp)
+        except ValueError:
+            time = np.nan
+        if not (np.isfinite(time) and file):
+            raise ValueError(f"{os.fspath(path)}: DataSet timestep={stamp!r} file={file!r} "
+                             "is not a frame (a finite time and a file)")
+        frames.append((time, base / file))
+    return frames
 
 
 def read_frame(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
-    """Read a VTU frame (via meshio) into a dict of arrays.
+    """Read a VTU frame (via meshio's VTU reader) into a dict of arrays.
 
     The result holds ``"points"`` (``(N, 3)``), every point-data array under
     its own name, and the field data arrays (``"TimeValue"`` for frames from
-    :func:`write_frame`) unless their names clash with point data.
+    :func:`write_frame`) unless their names clash with point data. Raises
+    FileNotFoundError for a missing file and ValueError naming it for one that is
+    not a readable VTU file (meshio's own ``read`` would exit the process instead).
     """
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{os.fspath(path)}: frame file missing")
     try:
-        mesh = meshio.read(path, file_format="vtu")
-    except (ValueError, IndexError):
+        mesh = meshio.vtu.read(os.fspath(path))
+    except Exception as exc:  # a damaged file can fail anywhere in the parser
         # meshio 5.3 cannot decode the empty arrays of a frame without particles.
-        empty = _read_empty_frame(path)
+        try:
+            empty = _read_empty_frame(path)
+        except (ET.ParseError, ValueError):
+            empty = None
         if empty is None:
-            raise
+            raise ValueError(f"{os.fspath(path)}: not a readable VTU frame "
+                             f"({type(exc).__name__}: {exc or 'damaged'})") from None
         return empty
     out: dict[str, np.ndarray] = {"points": np.asarray(mesh.points)}
     for name, data in mesh.point_data.items():

@@ -42,6 +42,7 @@ from numba import get_num_threads, prange
 
 from ..compiled import FASTMATH, PARALLEL
 from ..rows import unsigned
+from ..stateful import StateError, entry
 from .coarsening import ruge_stuben_levels
 from .csr import CSRArrays
 
@@ -112,13 +113,57 @@ class Hierarchy:
 
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> Hierarchy:
-        """The hierarchy of :meth:`arrays` (e.g. read back from a checkpoint); each array
-        keeps the dtype it was stored with. ValueError names any missing field."""
+        """The hierarchy of :meth:`arrays` (e.g. read back from a checkpoint), checked
+        (:func:`_checked_arrays`: the V-cycle's kernels index without bounds checks).
+        ValueError names any missing field, :class:`~mpsflow.stateful.StateError` an
+        array that is not what :func:`build_hierarchy` makes."""
         names = [f.name for f in fields(cls)]
         missing = [name for name in names if name not in arrays]
         if missing:
             raise ValueError(f"AMG hierarchy: missing arrays {', '.join(missing)}")
-        return cls(**{name: np.ascontiguousarray(arrays[name]) for name in names})
+        checked = _checked_arrays(arrays)
+        return cls(**{name: np.ascontiguousarray(checked[name]) for name in names})
+
+
+def _checked_arrays(arrays: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The arrays of a :class:`Hierarchy` with the dtypes, shapes and ranges
+    :func:`build_hierarchy` gives them: level sizes >= 1 and their offsets, each stacked
+    matrix's pointers rising within its entries and its columns within its level, finite
+    values, a square coarsest inverse. Raises StateError naming the first that is not."""
+    sizes = entry(arrays, "sizes", np.int64, (None,), low=1)
+    if sizes.size == 0:
+        raise StateError("sizes", "holds no level")
+    out = {"sizes": sizes}
+    offsets = np.concatenate(([0], np.cumsum(sizes)[:-1]))
+    out["row_offset"] = entry(arrays, "row_offset", np.int64, sizes.shape)
+    if np.any(out["row_offset"] != offsets):
+        raise StateError("row_offset", "does not hold the levels' first rows")
+    n = [int(v) for v in sizes]
+    shapes = {"a": [(n[k], n[k]) for k in range(1, len(n))],
+              "p": [(n[k], n[k + 1]) for k in range(len(n) - 1)],
+              "r": [(n[k + 1], n[k]) for k in range(len(n) - 1)]}
+    for kind, matrices in shapes.items():
+        ptr = entry(arrays, f"{kind}_ptr", np.uint64, (sum(r + 1 for r, _ in matrices) or 1,))
+        idx = entry(arrays, f"{kind}_idx", np.uint32, (None,))
+        val = entry(arrays, f"{kind}_val", PRECONDITIONER_DTYPE, idx.shape, finite=True)
+        starts = entry(arrays, f"{kind}_row", np.int64, (max(len(matrices), 1),))
+        slot = 0
+        for k, (rows, columns) in enumerate(matrices):
+            segment = ptr[slot:slot + rows + 1].astype(np.int64)
+            if starts[k] != slot or np.any(np.diff(segment) < 0) or segment[-1] > idx.size:
+                raise StateError(f"{kind}_ptr", "does not point into its entries row by row")
+            if np.any(idx[segment[0]:segment[-1]] >= columns):
+                raise StateError(f"{kind}_idx", f"holds a column beyond its level ({columns})")
+            slot += rows + 1
+        out.update({f"{kind}_ptr": ptr, f"{kind}_idx": idx, f"{kind}_val": val,
+                    f"{kind}_row": starts})
+    coarse_rows = (sum(n[1:]) or 1,)
+    out["a_inv_diag"] = entry(arrays, "a_inv_diag", np.float64, coarse_rows, finite=True)
+    out["a_lower_end"] = entry(arrays, "a_lower_end", np.uint64, coarse_rows,
+                               high=out["a_idx"].size)
+    out["coarse_inverse"] = entry(arrays, "coarse_inverse", np.float64, (n[-1], n[-1]),
+                                  finite=True)
+    return out
 
 
 @numba.njit(cache=True)
@@ -527,7 +572,9 @@ def amg_cg(matrix: sp.csr_matrix, rhs: np.ndarray, x0: np.ndarray | None,
     :class:`~mpsflow.pressure.csr.CSRArrays`). The hierarchy may come from an earlier
     matrix of the same size: its V-cycle, smoothing the current matrix on the finest
     level, is still SPD, and any SPD preconditioner keeps CG exact. Stops when the
-    recursively updated residual falls to rtol ||rhs||, as scipy's cg does. Returns (x,
+    recursively updated residual falls to rtol ||rhs||, as scipy's cg does; a breakdown
+    (d.Ad or r.z not positive: a residual zero to round-off, a NaN, a matrix not SPD)
+    ends the iterations unconverged instead of dividing by zero. Returns (x,
     iterations, converged, ||rhs - matrix @ x||), the last recomputed from x (the true
     residual, not the recursive one).
     """
@@ -548,7 +595,10 @@ def amg_cg(matrix: sp.csr_matrix, rhs: np.ndarray, x0: np.ndarray | None,
         while iterations < max_iterations:
             iterations += 1
             _spmv(ptr, idx, val, 0, d, d, q, _SET)
-            alpha = rz / _dot(d, q)
+            dq = _dot(d, q)
+            if not (dq > 0.0 and rz > 0.0):  # breakdown: r is 0 to round-off, NaN, A not SPD
+                break  # unconverged: the caller's health check reports it
+            alpha = rz / dq
             if np.sqrt(_cg_update(alpha, d, q, x, r)) <= target:
                 converged = True
                 break

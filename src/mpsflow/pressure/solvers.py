@@ -35,6 +35,7 @@ import scipy.sparse.linalg as spla
 from threadpoolctl import threadpool_limits
 
 from ..registry import Component, Registry
+from ..stateful import StateError, entry
 from .amg import Hierarchy, amg_cg, build_hierarchy, residual_norm, v_cycle_function
 from .ichol import IncompleteCholesky
 from .ppe import CSRArrays
@@ -238,7 +239,9 @@ class AlgebraicMultigrid(Preconditioner):
                                        np.asarray(state["indptr"])), shape=shape))
         else:
             self._hierarchy = Hierarchy.from_arrays(state)
-        age = [int(v) for v in state["age"]]
+        age = entry(state, "age", np.int64, (None,), low=0).tolist()
+        if len(age) not in (3, 4):
+            raise StateError("age", f"expected 3 or 4 counts, got {len(age)}")
         self._age, self._baseline, self.builds = age[:3]
         self._extra = age[3] if len(age) > 3 else 0  # checkpoints before rebuild_extra
 
