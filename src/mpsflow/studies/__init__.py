@@ -1,8 +1,9 @@
 """Studies: sets of runs plus the figures and tables made from them.
 
 ``STUDIES`` maps a study name to a :class:`Study`; :func:`run_study` runs the
-unfinished runs of a study in parallel (see :mod:`.runner`) and then its
-analysis, which writes PNG figures and Markdown/CSV tables into the study folder.
+unfinished runs of a study in parallel (see :mod:`.runner`: a process pool, or a
+dask.distributed cluster, :mod:`.cluster`) and then its analysis, which writes PNG
+figures and Markdown/CSV tables into the study folder.
 A study that compares with measurements a user supplies (``read_experiment``)
 takes the file as ``run_study(..., experiment=PATH)``; it is checked before any
 run starts.
@@ -13,11 +14,15 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import cpu_time, dam_break, hydrostatic, schemes
-from .runner import ProgressHook, RunSpec, run_all
+from .runner import ProgressHook, RunningHook, RunSpec, run_all
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 
 @dataclass(frozen=True)
@@ -80,14 +85,19 @@ STUDIES: dict[str, Study] = {
 
 
 def run_study(name: str, out_dir: str | Path, reduced: bool = False, workers: int | None = None,
-              progress: ProgressHook | None = None, experiment: str | Path | None = None
+              progress: ProgressHook | None = None, experiment: str | Path | None = None,
+              cluster: Client | str | None = None, running: RunningHook | None = None
               ) -> list[Path]:
     """Run (or resume) study ``name`` into ``out_dir`` and write its figures and tables.
 
     ``experiment`` is a file of measured data for a study that takes one (e.g.
     ``dam-break-formulas``: CSV with columns time in s, pressure in Pa); it is read
-    and checked before the runs start. Raises ConfigError (one line) for an unknown
-    study, a study that takes no experiment file, or a bad file.
+    and checked before the runs start. The runs go to a pool of ``workers`` processes,
+    or with ``cluster`` (a ``distributed.Client``, a scheduler address or ``local:N``) to
+    that cluster's workers (:func:`.cluster.run_on_cluster`); ``progress`` and
+    ``running`` as in :func:`.runner.run_all`. Raises ConfigError (one line) for an
+    unknown study, a study that takes no experiment file, a bad file, ``workers`` with
+    ``cluster``, or a cluster for a study that runs no simulations.
     """
     from ..config import ConfigError
 
@@ -101,12 +111,30 @@ def run_study(name: str, out_dir: str | Path, reduced: bool = False, workers: in
             raise ConfigError(f"--experiment: study {name!r} takes no experiment file; "
                               f"studies that do: {', '.join(takes)}")
         measured = study.read_experiment(Path(experiment))
+    if cluster is not None:
+        if workers is not None:
+            raise ConfigError("workers sizes the process pool; a cluster's workers are its "
+                              "own (local:N starts N)", cli="--workers sizes the process pool; "
+                              "with --cluster the workers are the cluster's (local:N starts N)")
+        if study.run is not None:
+            raise ConfigError(f"study {name!r} measures this machine and runs only here, "
+                              "without a cluster")
+        from .cluster import require_distributed
+
+        require_distributed()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if study.run is not None:
         return study.run(out, reduced, workers, progress)
     assert study.specs is not None and study.analyze is not None
-    folders = run_all(study.specs(reduced), out, workers=workers, progress=progress)
+    if cluster is None:
+        folders = run_all(study.specs(reduced), out, workers=workers, progress=progress,
+                          running=running)
+    else:
+        from .cluster import run_on_cluster
+
+        folders = run_on_cluster(study.specs(reduced), out, cluster, progress=progress,
+                                 running=running)
     if measured is None:
         return study.analyze(folders, out, reduced)
     return study.analyze(folders, out, reduced, experiment=measured)

@@ -7,7 +7,9 @@ finished when that folder holds ``summary.json`` and a ``config.toml`` equal to
 the one the spec resolves to now; finished runs are skipped, so rerunning a
 study only runs what is missing or changed, and an interrupted study resumes: a
 run that was cut off continues from its latest checkpoint.
-Runs go to a process pool (one numba thread per process, one process per core).
+Runs go to a process pool (one numba thread per process, one process per core), or to
+the workers of a dask.distributed cluster (:mod:`.cluster`), which share :func:`plan`
+and :func:`execute`.
 """
 
 from __future__ import annotations
@@ -142,22 +144,35 @@ def execute(spec: RunSpec, run_dir: str) -> str:
     return spec.label
 
 
+#: ``progress(done, total, label)``: runs finished of all, and the label of the last one.
 ProgressHook = Callable[[int, int, str], None]
+#: ``running(n)``: the number of runs computing now, called whenever it changes.
+RunningHook = Callable[[int], None]
 
 
-def run_all(specs: Sequence[RunSpec], out_dir: str | Path, workers: int | None = None,
-            progress: ProgressHook | None = None) -> dict[str, Path]:
-    """Run every unfinished spec (in parallel) and return the folder of each label.
+def plan(specs: Sequence[RunSpec], out_dir: str | Path) -> tuple[dict[str, Path], list[RunSpec]]:
+    """The folder ``<out_dir>/runs/<label>`` of each label, and the specs not finished there.
 
-    ``progress(done, total, label)`` is called after every finished run
-    (including those skipped because they were already finished).
+    Raises ValueError when two specs share a label.
     """
     out = Path(out_dir)
     labels = [s.label for s in specs]
     if len(set(labels)) != len(labels):
         raise ValueError(f"study run labels must be unique: {labels}")
     folders = {s.label: out / "runs" / s.label for s in specs}
-    todo = [s for s in specs if not is_finished(s, folders[s.label])]
+    return folders, [s for s in specs if not is_finished(s, folders[s.label])]
+
+
+def run_all(specs: Sequence[RunSpec], out_dir: str | Path, workers: int | None = None,
+            progress: ProgressHook | None = None, running: RunningHook | None = None
+            ) -> dict[str, Path]:
+    """Run every unfinished spec in a pool of ``workers`` processes; the folder of each label.
+
+    ``progress(done, total, label)`` is called after every finished run
+    (including those skipped because they were already finished), ``running(n)`` with
+    the runs in progress: min(workers, runs not finished), as the pool runs that many.
+    """
+    folders, todo = plan(specs, out_dir)
     done = len(specs) - len(todo)
     if progress:
         progress(done, len(specs), "")
@@ -166,11 +181,15 @@ def run_all(specs: Sequence[RunSpec], out_dir: str | Path, workers: int | None =
     workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
     if workers == 1:
         _init_worker(pool_worker=False)
+        if running:
+            running(1)
         for spec in todo:
             execute(spec, str(folders[spec.label]))
             done += 1
             if progress:
                 progress(done, len(specs), spec.label)
+        if running:
+            running(0)
         return folders
     # spawn, not fork: forking a process whose OpenMP runtime is running is unsafe
     context = multiprocessing.get_context("spawn")
@@ -178,10 +197,14 @@ def run_all(specs: Sequence[RunSpec], out_dir: str | Path, workers: int | None =
                              mp_context=context) as pool:
         pending = {pool.submit(execute, s, str(folders[s.label])) for s in todo}
         while pending:
+            if running:
+                running(min(workers, len(pending)))
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished:
                 label = fut.result()
                 done += 1
                 if progress:
                     progress(done, len(specs), label)
+    if running:
+        running(0)
     return folders
