@@ -16,6 +16,7 @@ import os
 import signal
 import sys
 import time
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -240,6 +241,9 @@ def run(case: str | None, settings: tuple[str, ...], out_dir: str | None, overwr
     """
     out: Path | None = None
     sim: Simulation | None = None
+    # numpy's RuntimeWarnings (an overflow in a sum, say) would add lines to the one line
+    # an error ends with; the health checks report what such arithmetic leads to
+    warnings.simplefilter("ignore", RuntimeWarning)
     with compile_worker():  # cold cache: a second process compiles from the far end
         try:
             if resume_dir is not None:

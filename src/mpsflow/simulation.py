@@ -387,8 +387,9 @@ class Simulation:
         """Advance one time step; remove particles that left the domain; check health.
 
         Without ``dt`` the adaptive step is used and checked against
-        ``health.dt_min``. Raises :class:`SimulationError` when a health check
-        fails; ``last_good`` then holds the state before this step.
+        ``health.dt_min``; a given ``dt`` must be a finite number of seconds > 0
+        (ValueError). Raises :class:`SimulationError` when a health check fails or the
+        step's arithmetic does; ``last_good`` then holds the state before this step.
         """
         if dt is None:
             dt = self.time_step()
@@ -444,7 +445,8 @@ class Simulation:
     def run(self, end_time: float | None = None, out_dir: str | Path | None = None,
             callbacks: list[Any] | None = None, overwrite: bool = False,
             writer: Callback | None = None) -> RunResult:
-        """Advance to ``end_time`` (default: the configured one) and return the result.
+        """Advance to ``end_time`` (default: the configured one; a finite number of seconds
+        > 0, else ValueError) and return the result.
 
         Steps keep their size: the run ends with the first step that reaches ``end_time``
         (so the final time exceeds it by less than one step).
