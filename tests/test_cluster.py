@@ -12,6 +12,7 @@ import logging
 import os
 import re
 import signal
+import subprocess
 import sys
 import time
 from collections.abc import Iterator
@@ -98,6 +99,15 @@ def test_cluster_options_are_checked_before_anything_runs(tmp_path: Path) -> Non
         run_study("hydrostatic-formulas", tmp_path, cluster="local:2", workers=2)
     with pytest.raises(ConfigError, match="runs only here"):
         run_study("cpu-time", tmp_path, cluster="local:2")
+
+
+def test_cli_refuses_workers_with_a_cluster_in_one_line(tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, "-m", "mpsflow.cli", "study", "hydrostatic-formulas",
+                           "--reduced", "--out", str(tmp_path), "--cluster", "local:2",
+                           "--workers", "2"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert done.stderr.strip() == ("error: --workers sizes the process pool; with --cluster "
+                                   "the workers are the cluster's (local:N starts N)")
 
 
 def test_worker_problem_names_threads_and_an_unseen_folder(tmp_path: Path) -> None:
