@@ -325,11 +325,16 @@ class ProbeRecorder:
         return {"rows": self._table[:self._count]}
 
     def load_state(self, state: Mapping[str, Any]) -> None:
-        """Take the rows of :meth:`state` (checked: one column per name, finite time and
-        step); the next row starts a new table, so the given array is never written."""
+        """Take the rows of :meth:`state` (checked: one column per name, finite time >= 0,
+        whole steps >= 0); the next row starts a new table, so the given array is never
+        written."""
         rows = entry(state, "rows", np.float64, (None, len(self.column_names)))
         if not np.all(np.isfinite(rows[:, :2])):
             raise StateError("rows", "holds a NaN or infinite time or step")
+        time, step = rows[:, 0], rows[:, 1]
+        if np.any(time < 0.0) or np.any(step < 0.0) or np.any(step > 2.0**53) or np.any(
+                step != np.round(step)):
+            raise StateError("rows", "holds a negative time or a step that is no count")
         self._table = rows
         self._count = len(rows)
 
