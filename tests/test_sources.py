@@ -152,6 +152,29 @@ def test_mixed_is_its_divergence_plus_exactly_the_pnd_term() -> None:
                                    atol=1e-12 * np.abs(pnd_term).max())
 
 
+def test_a_relaxation_time_makes_the_pnd_terms_pressure_independent_of_dt() -> None:
+    # gamma = (dt / tau)^2: the PND term's right-hand side rho0 / dt x its divergence is the
+    # same at every dt, and equals the per-step gamma that (dt / tau)^2 gives at one dt
+    rng = np.random.default_rng(7)
+    pos = disordered_points(rng, (14, 14), 0.25)
+    kind = np.full(pos.shape[0], FLUID, dtype=np.int8)
+    ctx = context(pos, rng.normal(0.0, 0.1, pos.shape), kind)
+    tau = 0.4  # s/m, times l0
+    term = source("mixed", mixed_relaxation_time=tau)
+    rhs = []
+    for dt in (DT, 4.0 * DT):
+        c = dataclasses.replace(ctx, dt=dt)
+        pnd_part = term.divergence(c) - source("mixed", mixed_relaxation=0.0).divergence(c)
+        rhs.append(pnd_part / dt)
+        gamma = (dt / (tau * L0)) ** 2
+        assert term.gamma(dt) == pytest.approx(gamma, rel=1e-14)
+        per_step = source("mixed", mixed_relaxation=gamma).divergence(c)
+        np.testing.assert_allclose(term.divergence(c), per_step, rtol=1e-12, atol=0)
+    assert np.abs(rhs[0]).max() > 0.0
+    np.testing.assert_allclose(rhs[0], rhs[1], rtol=1e-9, atol=1e-12 * np.abs(rhs[0]).max())
+    assert source("mixed", mixed_relaxation_time=1e-9).gamma(DT) == 1.0  # capped
+
+
 def test_ecs_compensates_the_pnd_error_and_is_hs_without_one() -> None:
     rng = np.random.default_rng(8)
     pos = disordered_points(rng, (14, 14), 0.25)

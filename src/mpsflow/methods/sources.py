@@ -28,7 +28,7 @@ import numpy as np
 from .. import operators
 from ..particles import DUMMY
 from ..pnd_rate import mps_divergence, pnd_rate
-from ..registry import Component, Registry, option
+from ..registry import SPACING_UNIT, Component, Registry, option
 from .context import Lattice, SourceContext
 
 SOURCE_TERMS: Registry[SourceTerm] = Registry("source term", "numerics.source")
@@ -158,6 +158,11 @@ class Mixed(SourceTerm):
     Both terms on the right-hand side; no (1 - gamma) factor on the divergence (as in
     the paper; rubensamarojr/polymps ``solvePressurePoissonPndDivU`` has one). gamma = 0
     gives the divergence form alone, bit for bit.
+
+    gamma is per step, so the PND term's pressure goes with gamma / dt^2. With a
+    relaxation time tau > 0 (``mixed_relaxation_time``, tau = value x l0) gamma is
+    (dt / tau)^2, at most 1: the term's pressure, rho (n* - n0) / (n0 tau^2) times the
+    inverse Laplacian, is then the same at every dt (docs/methods.md, "mixed").
     """
 
     name = "mixed"
@@ -169,6 +174,16 @@ class Mixed(SourceTerm):
                              "-", annotation=MixedForm)
     relaxation: float = option("mixed_relaxation", 0.01,
                                "gamma of the mixed source's PND term", "-", ge=0, le=1)
+    relaxation_time: float = option(
+        "mixed_relaxation_time", 0.0, "tau of the mixed source's PND term in s per metre of "
+        "spacing (tau = value x l0); > 0 replaces gamma by (dt / tau)^2, at most 1", SPACING_UNIT,
+        ge=0, le=100)
+
+    def gamma(self, dt: float) -> float:
+        """gamma of a step of ``dt``: ``mixed_relaxation``, or (dt / tau)^2 (at most 1)."""
+        if self.relaxation_time > 0.0:
+            return min(1.0, (dt / self.relaxation_time) ** 2)
+        return self.relaxation
 
     def radius(self, lattice: Lattice) -> float:
         return lattice.re_pnd if self.form == "mps" else lattice.kernel_reach
@@ -180,7 +195,7 @@ class Mixed(SourceTerm):
                                  *ctx.pairs_within_re(), lat.re_pnd, lat.n0)
         else:
             div = sph_divergence(ctx, operators.DIVERGENCE_FORMULAS[self.form])
-        return div + deviation_divergence(ctx, ctx.pnd, self.relaxation)
+        return div + deviation_divergence(ctx, ctx.pnd, self.gamma(ctx.dt))
 
 
 @SOURCE_TERMS.register
