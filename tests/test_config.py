@@ -18,6 +18,7 @@ from mpsflow.config import (
     to_dict,
     validate_config,
 )
+from mpsflow.methods import numerics_options
 from mpsflow.simulation import Simulation, spacing_for_count
 
 
@@ -143,3 +144,14 @@ def test_user_guide_documents_every_option() -> None:
     guide = (Path(__file__).parents[1] / "docs" / "user-guide.md").read_text()
     missing = [key for key, _, _ in option_reference() if f"`{key}`" not in guide]
     assert not missing, f"options missing from docs/user-guide.md: {missing}"
+
+
+@pytest.mark.parametrize("key", sorted(k for k, (opt, _) in numerics_options().items()
+                                       if opt.annotation in (int, float, bool)))
+def test_a_component_option_given_as_text_is_refused_naming_it(key: str) -> None:
+    # numbers and booleans of the components are strict: "0.1" in a TOML file is text
+    opt = numerics_options()[key][0]
+    for text in ("0.1", "1", "true"):
+        with pytest.raises(ConfigError, match=rf"numerics\.{key}"):
+            validate_config({**base(), "numerics": {key: text}})
+    validate_config({**base(), "numerics": {key: opt.default}})

@@ -282,10 +282,11 @@ class Numerics(_Model):
 @functools.cache
 def _option_adapter(opt: Option) -> TypeAdapter:
     """The validator of a component's option: its type (or its Literal's strings), bounds,
-    finite (strictness and finiteness only where they apply: a bool, a number)."""
+    finite. A bool or a number is strict: text such as "0.1" is refused, not converted (a
+    float option takes an integer)."""
     numeric = opt.annotation in (int, float)
-    return TypeAdapter(Annotated[opt.annotation, Field(strict=True if opt.annotation is bool
-                                                       else None,
+    return TypeAdapter(Annotated[opt.annotation, Field(strict=True if numeric or
+                                                       opt.annotation is bool else None,
                                                        allow_inf_nan=False if numeric else None,
                                                        **dict(opt.constraints))])
 
