@@ -18,10 +18,10 @@ Invariant of every control: 0 < dt <= limit, so no control loosens the stability
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Literal, get_args
 
 DtControl = Literal["courant", "smoothed", "quantised"]
-DT_CONTROLS: tuple[str, ...] = ("courant", "smoothed", "quantised")
+DT_CONTROLS: tuple[str, ...] = get_args(DtControl)
 
 
 def stability_limit(u_max: float, spacing: float, courant: float, dt_max: float) -> float:

@@ -156,12 +156,10 @@ def run_on_cluster(specs: Sequence[RunSpec], out_dir: str | Path, cluster: Clien
     error are cancelled (one computing on a worker finishes there; dask cannot stop it).
     """
     distributed = require_distributed()
-    folders, todo = plan(specs, out_dir)
-    done = len(specs) - len(todo)
-    if progress:
-        progress(done, len(specs), "")
+    folders, todo = plan(specs, out_dir, progress)
     if not todo:
         return folders
+    done = len(specs) - len(todo)
     study_dir = Path(out_dir).resolve()
     token = uuid.uuid4().hex
     marker = study_dir / TOKEN_NAME

@@ -150,8 +150,10 @@ ProgressHook = Callable[[int, int, str], None]
 RunningHook = Callable[[int], None]
 
 
-def plan(specs: Sequence[RunSpec], out_dir: str | Path) -> tuple[dict[str, Path], list[RunSpec]]:
-    """The folder ``<out_dir>/runs/<label>`` of each label, and the specs not finished there.
+def plan(specs: Sequence[RunSpec], out_dir: str | Path, progress: ProgressHook | None = None
+         ) -> tuple[dict[str, Path], list[RunSpec]]:
+    """The folder ``<out_dir>/runs/<label>`` of each label, and the specs not finished there;
+    ``progress(finished, total, "")`` is told the count before any run starts.
 
     Raises ValueError when two specs share a label.
     """
@@ -160,7 +162,10 @@ def plan(specs: Sequence[RunSpec], out_dir: str | Path) -> tuple[dict[str, Path]
     if len(set(labels)) != len(labels):
         raise ValueError(f"study run labels must be unique: {labels}")
     folders = {s.label: out / "runs" / s.label for s in specs}
-    return folders, [s for s in specs if not is_finished(s, folders[s.label])]
+    todo = [s for s in specs if not is_finished(s, folders[s.label])]
+    if progress:
+        progress(len(specs) - len(todo), len(specs), "")
+    return folders, todo
 
 
 def run_all(specs: Sequence[RunSpec], out_dir: str | Path, workers: int | None = None,
@@ -172,12 +177,10 @@ def run_all(specs: Sequence[RunSpec], out_dir: str | Path, workers: int | None =
     (including those skipped because they were already finished), ``running(n)`` with
     the runs in progress: min(workers, runs not finished), as the pool runs that many.
     """
-    folders, todo = plan(specs, out_dir)
-    done = len(specs) - len(todo)
-    if progress:
-        progress(done, len(specs), "")
+    folders, todo = plan(specs, out_dir, progress)
     if not todo:
         return folders
+    done = len(specs) - len(todo)
     workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
     if workers == 1:
         _init_worker(pool_worker=False)
