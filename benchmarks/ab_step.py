@@ -15,10 +15,14 @@ are apart at the end.
     python benchmarks/ab_step.py /tmp/base/src --threads 2 --json ab.json
     python benchmarks/ab_step.py /tmp/base/src --checkpoint flow/checkpoint.npz --steps 100
     python benchmarks/ab_step.py --threads 2 --baseline-threads 1   # this tree, thread speed-up
+    python benchmarks/ab_step.py --baseline-set numerics.source=ddaf ... --warmup-time 0.3
 
 Without a baseline tree both simulations run this tree's code; with
 ``--baseline-threads`` the baseline steps run on that many threads (numba's thread count
-is set before each step), which measures the thread speed-up the same way.
+is set before each step), which measures the thread speed-up the same way. ``--set`` and
+``--baseline-set`` give each side its own configuration overrides (KEY=VALUE, repeatable),
+which compares two schemes of one tree; ``--warmup-time`` steps each into the flowing
+phase first (to the same simulated time, whatever their dt).
 
 The baseline copy (imports renamed) is kept in a folder of the system's temporary
 directory named after the baseline's path, so that numba's cache of its kernels
@@ -69,16 +73,20 @@ def baseline_copy(src: Path) -> Path:
     return root
 
 
-def make_simulation(package: str, size: int, checkpoint: str | None, warmup: int) -> Any:
-    """The dam break at ``size`` particles (or the checkpoint's state) in ``package``, warmed up."""
+def make_simulation(package: str, size: int, checkpoint: str | None, warmup: int,
+                    overrides: list[str], warmup_time: float = 0.0) -> Any:
+    """The dam break at ``size`` particles with ``overrides`` (or the checkpoint's state) in
+    ``package``, warmed up by ``warmup`` steps and at least to ``warmup_time``."""
     simulation = importlib.import_module(f"{package}.simulation")
     if checkpoint is not None:
         sim = simulation.Simulation.from_checkpoint(checkpoint)
     else:
         cases = importlib.import_module(f"{package}.cases")
-        sim = simulation.Simulation(cases.case_config("dam-break",
-                                                      {"particles.target_count": size}))
+        sim = simulation.Simulation(cases.case_config(
+            "dam-break", [f"particles.target_count={size}", *overrides]))
     for _ in range(warmup):
+        sim.step()
+    while sim.time < warmup_time:
         sim.step()
     return sim
 
@@ -123,10 +131,18 @@ def main() -> None:
                         help="threads of the baseline's steps (default: --threads)")
     parser.add_argument("--steps", type=int, default=40, help="timed steps of each")
     parser.add_argument("--warmup", type=int, default=5, help="untimed steps of each first")
+    parser.add_argument("--warmup-time", type=float, default=0.0,
+                        help="untimed steps of each until this simulated time (s) first")
     parser.add_argument("--checkpoint", default=None,
                         help="start both from this checkpoint instead (e.g. a flowing state)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="this tree's configuration override")
+    parser.add_argument("--baseline-set", dest="baseline_overrides", action="append",
+                        default=[], metavar="KEY=VALUE", help="the baseline's override")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = parser.parse_args()
+    if args.checkpoint and (args.overrides or args.baseline_overrides):
+        raise SystemExit("error: --set/--baseline-set start from the case; drop --checkpoint")
     if args.baseline_src is None:
         args.baseline_src = Path(__file__).resolve().parents[1] / "src"
     from mpsflow.compiled import clear_stale_cache
@@ -139,10 +155,12 @@ def main() -> None:
     sys.path.insert(0, str(root))
     packages = (BASELINE, "mpsflow")
     threads = {BASELINE: args.baseline_threads or args.threads, "mpsflow": args.threads}
+    overrides = {BASELINE: args.baseline_overrides, "mpsflow": args.overrides}
     sims = {}
     for p in packages:
         numba.set_num_threads(threads[p])
-        sims[p] = make_simulation(p, args.size, args.checkpoint, args.warmup)
+        sims[p] = make_simulation(p, args.size, args.checkpoint, args.warmup, overrides[p],
+                                  args.warmup_time)
     rows: dict[str, list[dict[str, float]]] = {p: [] for p in packages}
     for k in range(args.steps):
         for p in (packages if k % 2 == 0 else packages[::-1]):
@@ -153,7 +171,8 @@ def main() -> None:
     result: dict[str, Any] = {"particles": sims["mpsflow"].state.n, "threads": args.threads,
                               "baseline_threads": threads[BASELINE], "steps": args.steps,
                               "baseline": str(args.baseline_src),
-                              "checkpoint": args.checkpoint, "phases": {}}
+                              "checkpoint": args.checkpoint, "overrides": args.overrides,
+                              "baseline_overrides": args.baseline_overrides, "phases": {}}
     print(f"{result['particles']} particles, {args.steps} steps each, alternated; baseline "
           f"{args.baseline_src} on {threads[BASELINE]} thread(s), this tree on "
           f"{args.threads}")
@@ -173,6 +192,10 @@ def main() -> None:
         print(f"{name:14s} {np.median(old):9.3f} {np.median(new):9.3f}   "
               f"{ratio['median']:.4f} ({m0:.4f}-{m1:.4f}); {ratio['total']:.4f} "
               f"({t0:.4f}-{t1:.4f})")
+    for p in packages:
+        result[f"{p}_time"] = float(sims[p].time)
+    print(f"simulated time reached: baseline {sims[BASELINE].time:.5f} s, this "
+          f"{sims['mpsflow'].time:.5f} s (the same steps; the ratio is the dt ratio)")
     old_p = sims[BASELINE].state.pressure
     new_p = sims["mpsflow"].state.pressure
     same = old_p.shape == new_p.shape

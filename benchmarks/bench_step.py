@@ -78,7 +78,8 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=1,
                         help="rounds: runs per size and thread count (fresh processes, "
                         "interleaved); best and median")
-    parser.add_argument("--source", default="ddaf")
+    parser.add_argument("--source", default=None,
+                        help="a source term in the paper's scheme; default: the default scheme")
     parser.add_argument("--preconditioner", default="amg", choices=PRECONDITIONERS)
     parser.add_argument("--sort-interval", type=int, default=100,
                         help="numerics.sort_interval (0: no Morton sorting)")
@@ -93,8 +94,8 @@ def main() -> None:
         args.sizes = [0]
     overrides = {"solver.preconditioner": args.preconditioner, "solver.rtol": args.rtol,
                  "numerics.sort_interval": args.sort_interval}
-    print(f"dam break, {args.source}, {args.preconditioner}, rtol {args.rtol:g}; "
-          f"{bench.machine()}", flush=True)
+    print(f"dam break, {args.source or 'default scheme'}, {args.preconditioner}, "
+          f"rtol {args.rtol:g}; {bench.machine()}", flush=True)
 
     def report(r: dict) -> None:
         print(f"{r['particles']:>9} particles, {r['threads']} thread(s): {r['ms_per_step']:.2f} "

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import mpsflow
 from mpsflow.cases import case_config
+from mpsflow.config import PAPER_SCHEME
 from mpsflow.integrator import PhaseTimer
 from mpsflow.simulation import Simulation
 
@@ -30,7 +31,8 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=5, help="untimed steps first")
     parser.add_argument("--blocks", type=int, default=5, help="timed blocks")
     parser.add_argument("--steps", type=int, default=20, help="steps per block")
-    parser.add_argument("--source", default="ddaf")
+    parser.add_argument("--source", default=None,
+                        help="a source term in the paper's scheme; default: the default scheme")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="KEY=VALUE", help="override, e.g. numerics.neighbor_skin=0.3")
     parser.add_argument("--checkpoint", default=None,
@@ -40,7 +42,9 @@ def main() -> None:
     if args.checkpoint:
         sim = Simulation.from_checkpoint(args.checkpoint)
     else:
-        overrides = {"particles.target_count": args.size, "numerics.source": args.source}
+        overrides = {"particles.target_count": args.size}
+        if args.source is not None:
+            overrides.update({**PAPER_SCHEME, "numerics.source": args.source})
         overrides.update(item.split("=", 1) for item in args.overrides)
         sim = Simulation(case_config("dam-break", overrides))
     for _ in range(args.warmup):

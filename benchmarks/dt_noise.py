@@ -2,12 +2,12 @@
 
     python benchmarks/dt_noise.py --spacing 0.005 --courant 0.05 --dt-factor 4
 
-With today's cap (dt_max = 0.01 s/m x l0) the Courant limit C l0 / u_max never binds in
+With the paper's cap (dt_max = 0.01 s/m x l0) the Courant limit C l0 / u_max never binds in
 the built-in flows (it needs u_max > 20 m/s at C = 0.2), so dt is constant and no
 time-step noise exists. The script makes the limit bind: dt_max is ``--dt-factor`` x
-today's cap and C is ``--courant``. It then runs the ``dam-break`` case with each
-``time.dt_control`` and with a fixed dt equal to the mean dt of the ``courant`` run,
-and prints per run:
+the paper's cap and C is ``--courant``. It then runs the ``dam-break`` case (the paper's
+scheme) with each ``time.dt_control`` and with a fixed dt equal to the mean dt of the
+``courant`` run, and prints per run:
 
 * steps, mean dt, the fraction of steps whose dt differs from the previous one by more
   than 0.1 % and the RMS of the relative change dt_n / dt_{n-1} - 1;
@@ -27,7 +27,7 @@ import numpy as np
 
 import mpsflow.cases as cases
 from mpsflow.cases.dam_break import COLUMN_HEIGHT
-from mpsflow.simulation import DT_MAX_PER_SPACING
+from mpsflow.config import PAPER_SCHEME
 from mpsflow.studies import dam_break
 from mpsflow.studies.metrics import noise_index
 
@@ -51,8 +51,8 @@ class DtRecorder:
 def measure(label: str, spacing: float, end_time: float, source: str,
             settings: dict) -> dict:
     """Run the dam break with ``settings``; dt and wall-pressure statistics (module doc)."""
-    sim = cases.dam_break(source=source, spacing=spacing, end_time=end_time,
-                          output__probe_interval=0.001, **settings)
+    sim = cases.dam_break(spacing=spacing, end_time=end_time, output__probe_interval=0.001,
+                          **{**PAPER_SCHEME, "numerics.source": source}, **settings)
     recorder = DtRecorder()
     result = sim.run(callbacks=[recorder])
     dt = np.asarray(recorder.dts)
@@ -81,7 +81,8 @@ def main() -> None:
     parser.add_argument("--json", help="write the rows to this file")
     args = parser.parse_args()
     base = {"time__courant": args.courant,
-            "time__dt_max": args.dt_factor * DT_MAX_PER_SPACING * args.spacing,
+            "time__dt_max": args.dt_factor * PAPER_SCHEME["time.dt_max_per_spacing"]
+            * args.spacing,
             "time__dt_growth": args.growth}
     rows = [measure(control, args.spacing, args.end_time, args.source,
                     {**base, "time__dt_control": control})

@@ -2,10 +2,11 @@
 
     python benchmarks/validate_hydrostatic.py --spacing 0.012 --end-time 1.0
 
-Prints, per source term, the time mean and standard deviation of the kernel-averaged
-pressure at P after the settling time, the error of the mean, the time mean of the
-relative error |p - exact| / exact (the "average pressure error" of equations.md
-section 15), the free-surface height change, and particles lost or through a wall.
+Prints, per source term (in the paper's scheme), the time mean and standard deviation
+of the kernel-averaged pressure at P after the settling time, the error of the mean, the
+time mean of the relative error |p - exact| / exact (the "average pressure error" of
+equations.md section 15), the free-surface height change, and particles lost or through a
+wall.
 """
 
 from __future__ import annotations
@@ -17,13 +18,15 @@ import numpy as np
 
 import mpsflow.cases as cases
 from mpsflow.cases.hydrostatic import HEIGHT, PROBE_P, exact_pressure
+from mpsflow.config import PAPER_SCHEME
 from mpsflow.particles import FLUID
 
 
 def measure(source: str, spacing: float, end_time: float, settle: float,
             overrides: dict) -> dict:
     """Run the tank with one source term and return the statistics at P."""
-    sim = cases.hydrostatic(source=source, spacing=spacing, end_time=end_time, **overrides)
+    sim = cases.hydrostatic(spacing=spacing, end_time=end_time,
+                            **{**PAPER_SCHEME, "numerics.source": source}, **overrides)
     start = time.perf_counter()
     result = sim.run()
     wall = time.perf_counter() - start

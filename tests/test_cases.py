@@ -6,6 +6,9 @@
 * Dam break for 0.3 s: stable, the fluid particle count is kept, no particle
   crosses a wall (every source, with the default no-penetration walls), and the surge
   front advances at a physical speed.
+
+Each runs the paper's four sources in the paper's scheme (``PAPER_SCHEME``) and the
+default scheme (``default``).
 """
 
 from __future__ import annotations
@@ -15,20 +18,27 @@ import pytest
 
 import mpsflow.cases as cases
 from mpsflow.cases.hydrostatic import PROBE_P, exact_pressure
+from mpsflow.config import PAPER_SCHEME
 from mpsflow.particles import FLUID
+
+#: The runs' schemes: the paper's sources in the paper's scheme, and the default one.
+SCHEMES: dict[str, dict[str, str | float]] = {
+    **{src: {**PAPER_SCHEME, "numerics.source": src} for src in ("pnd", "bdaf", "ddaf", "sdaf")},
+    "default": {}}
 
 HYDROSTATIC_SPACING = 0.02
 #: End of the hydrostatic runs per source; the PND source's mean needs a longer window
 #: (see HYDROSTATIC_BOUND).
-HYDROSTATIC_END = {"pnd": 2.0, "bdaf": 1.0, "ddaf": 1.0, "sdaf": 1.0}
+HYDROSTATIC_END = {"pnd": 2.0, "bdaf": 1.0, "ddaf": 1.0, "sdaf": 1.0, "default": 1.0}
 #: Bounds on |mean(p_P) - exact| / exact per source term. The issue asks for 5 % (10 % for
 #: sdaf); these are what this implementation reliably achieves at l0 = 20 mm, t = 0.2-1.0 s.
 #: The PND source's series is noise of 83-93 % of its mean (std 3400-3900 Pa against
 #: 4140 Pa), so its time mean itself scatters with round-off: six round-off-level variants
 #: of one code (AMG or Jacobi, sorting every 0, 50 or 100 steps, rtol 1e-9, skin 0.4 l0)
 #: gave errors from -10.9 % to +9.6 % over t = 0.2-1.0 s, and from -4.5 % to +4.4 % over
-#: t = 0.2-2.0 s; so it runs to 2 s, with a bound of 10 %.
-HYDROSTATIC_BOUND = {"pnd": 0.10, "bdaf": 0.02, "ddaf": 0.02, "sdaf": 0.04}
+#: t = 0.2-2.0 s; so it runs to 2 s, with a bound of 10 %. The default scheme measured
+#: +0.15 % (0.2-1.0 s) and +0.36 % (0.2-2.0 s); its bound is the issue's 1.5 % at 4x dt_max.
+HYDROSTATIC_BOUND = {"pnd": 0.10, "bdaf": 0.02, "ddaf": 0.02, "sdaf": 0.04, "default": 0.015}
 
 
 def fluid_inside_tank(sim: cases.Simulation) -> bool:
@@ -48,9 +58,8 @@ def fluid_inside_tank(sim: cases.Simulation) -> bool:
 
 @pytest.fixture(scope="module", params=sorted(HYDROSTATIC_BOUND))
 def hydrostatic_run(request: pytest.FixtureRequest) -> tuple[str, cases.Simulation, dict]:
-    sim = cases.hydrostatic(source=request.param, spacing=HYDROSTATIC_SPACING,
-                            end_time=HYDROSTATIC_END[request.param],
-                            output__probe_interval=0.002)
+    sim = cases.hydrostatic(spacing=HYDROSTATIC_SPACING, end_time=HYDROSTATIC_END[request.param],
+                            output__probe_interval=0.002, **SCHEMES[request.param])
     result = sim.run()
     return request.param, sim, result.probes
 
@@ -71,10 +80,10 @@ def test_hydrostatic_keeps_particles(hydrostatic_run: tuple[str, cases.Simulatio
     assert np.isfinite(sim.state.pressure).all()
 
 
-@pytest.fixture(scope="module", params=["pnd", "bdaf", "ddaf", "sdaf"])
+@pytest.fixture(scope="module", params=sorted(SCHEMES))
 def dam_break_run(request: pytest.FixtureRequest) -> tuple[str, cases.Simulation, list[float]]:
-    sim = cases.dam_break(source=request.param, spacing=0.01, end_time=0.3,
-                          output__probe_interval=0.002)
+    sim = cases.dam_break(spacing=0.01, end_time=0.3, output__probe_interval=0.002,
+                          **SCHEMES[request.param])
     fronts = []
     while sim.time < 0.3 - 1e-9:
         sim.step()

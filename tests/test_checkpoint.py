@@ -32,9 +32,12 @@ from mpsflow.io import read_checkpoint, read_csv, read_pvd, write_checkpoint, wr
 from mpsflow.simulation import Simulation
 
 #: A dam break coarse enough for about a millisecond per step, long enough for the
-#: neighbour list to be rebuilt many times after the checkpoint.
+#: neighbour list to be rebuilt many times after the checkpoint: the default scheme (its
+#: shifting, corrected gradient and surface test are part of what must resume) at the
+#: paper's dt cap, 0.2 ms, for 750 steps.
 RUN = {"spacing": 0.02, "end_time": 0.15, "output__frame_interval": 0.01,
-       "output__checkpoint_interval": 0.0, "output__probe_interval": 0.0}
+       "output__checkpoint_interval": 0.0, "output__probe_interval": 0.0,
+       "time__dt_max_per_spacing": 0.01}
 STOP_STEP = 263
 
 
@@ -185,7 +188,7 @@ def test_resume_refuses_other_physics_and_missing_checkpoints(tmp_path: Path) ->
     with pytest.raises(ConfigError, match="--set numerics.source: cannot change when resuming"):
         Simulation.resume(tmp_path / "r", ["numerics.source=ddaf"])
     config = tmp_path / "r" / "config.toml"
-    config.write_text(config.read_text().replace('source = "ddaf"', 'source = "bdaf"'))
+    config.write_text(config.read_text().replace('source = "mixed"', 'source = "bdaf"'))
     with pytest.raises(ConfigError, match="numerics.source: differs from the checkpoint"):
         Simulation.resume(tmp_path / "r")
     with pytest.raises(ConfigError, match="no checkpoint.npz in this folder"):

@@ -123,6 +123,7 @@ def test_component_options_are_configuration_keys() -> None:
 def test_the_scheme_holds_components_built_with_their_options() -> None:
     sim = Simulation(case_config("dam-break", {"particles.spacing": 0.02,
                                                "numerics.source": "pnd",
+                                               "numerics.laplacian": "sph",
                                                "numerics.pnd_relaxation": 0.4,
                                                "numerics.collision_distance": 0.4}))
     scheme, l0 = sim.scheme, 0.02

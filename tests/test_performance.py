@@ -4,7 +4,8 @@
   optimisations (commit a60d66d: one neighbour list, count + fill assembly,
   Jacobi-CG, no particle sorting), with the old solver settings and with the
   new defaults (AMG hierarchy reuse, Morton sorting), to the PPE's tolerance.
-* One and two numba threads give the same results (no race in any parallel loop).
+* One and two numba threads give the same results (no race in any parallel loop), in
+  the paper's scheme and in the default one.
 """
 
 from __future__ import annotations
@@ -19,15 +20,19 @@ import numpy as np
 import pytest
 
 from mpsflow.cases import dam_break
+from mpsflow.config import PAPER_SCHEME
 
 REFERENCE = Path(__file__).parent / "data" / "dam_break_step_reference.npz"
-#: The reference run: l0 = 10 mm (1496 particles), DDAF, fixed dt, 40 steps (t = 0.02 s).
-RUN = {"source": "ddaf", "spacing": 0.01, "time__dt_fixed": 5e-4}
+#: The reference run: l0 = 10 mm (1496 particles), DDAF in the paper's scheme, fixed dt,
+#: 40 steps (t = 0.02 s).
+PAPER_DDAF = {**PAPER_SCHEME, "numerics.source": "ddaf"}
+RUN = {"spacing": 0.01, "time__dt_fixed": 5e-4}
 STEPS = 40
 
 
-def run_steps(**overrides) -> dict[str, np.ndarray]:
-    sim = dam_break(**RUN, **overrides)
+def run_steps(scheme: dict | None = None, **overrides) -> dict[str, np.ndarray]:
+    """The reference run in ``scheme`` (default: the paper's DDAF), state after STEPS."""
+    sim = dam_break(**RUN, **(PAPER_DDAF if scheme is None else scheme), **overrides)
     for _ in range(STEPS):
         sim.step()
     order = np.argsort(sim.state.ids)
@@ -56,12 +61,14 @@ THREADS_SCRIPT = """
 import json, sys, numba, numpy as np
 sys.path.insert(0, {tests!r})
 from test_performance import run_steps
-out = {{}}
-for threads in (1, 2):
-    numba.set_num_threads(threads)
-    out[threads] = run_steps()
-diff = {{k: float(np.max(np.abs(out[1][k].astype(float) - out[2][k].astype(float)), initial=0))
-        for k in out[1]}}
+diff = {{}}
+for name, scheme in (("paper", None), ("default", {{}})):
+    out = {{}}
+    for threads in (1, 2):
+        numba.set_num_threads(threads)
+        out[threads] = run_steps(scheme)
+    diff[name] = {{k: float(np.max(np.abs(out[1][k].astype(float) - out[2][k].astype(float)),
+                                  initial=0)) for k in out[1]}}
 print(json.dumps(diff))
 """
 
@@ -75,8 +82,9 @@ def test_one_and_two_threads_agree() -> None:
     done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
                           text=True, timeout=600, check=True)
     diff = json.loads(done.stdout.strip().splitlines()[-1])
-    assert set(diff) >= {"position", "velocity", "pressure"}
-    assert all(v == 0.0 for v in diff.values()), diff
+    for scheme in ("paper", "default"):
+        assert set(diff[scheme]) >= {"position", "velocity", "pressure"}
+        assert all(v == 0.0 for v in diff[scheme].values()), (scheme, diff)
 
 
 REPEAT_SCRIPT = """

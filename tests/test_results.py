@@ -18,9 +18,11 @@ from mpsflow.io import read_csv
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A short dam break with 6 frames and a probe."""
+    """A short dam break (the default scheme at the paper's dt cap: 250 steps of 0.2 ms)
+    with 6 frames and a probe."""
     out = tmp_path_factory.mktemp("results") / "db"
-    cases.dam_break(spacing=0.02, end_time=0.05, output__frame_interval=0.01).run(out_dir=out)
+    cases.dam_break(spacing=0.02, end_time=0.05, output__frame_interval=0.01,
+                    time__dt_max_per_spacing=0.01).run(out_dir=out)
     return out
 
 
@@ -76,7 +78,7 @@ def test_info_prints_the_summary(run_dir: Path) -> None:
     result = CliRunner().invoke(main, ["info", str(run_dir)])
     assert result.exit_code == 0, result.output
     text = result.output
-    for expected in ("status:     completed", "case:       dam-break (source ddaf",
+    for expected in ("status:     completed", "case:       dam-break (source mixed",
                      "spacing:    0.02 m", "steps:      250 to t = 0.05 s", "particle-steps/s",
                      "health:     0 events"):
         assert expected in text, text
@@ -87,7 +89,7 @@ def test_info_prints_the_summary(run_dir: Path) -> None:
 def test_run_log_holds_versions_configuration_and_frames(run_dir: Path) -> None:
     log = (run_dir / "run.log").read_text()
     for expected in ("mpsflow 0.1.0", "numpy ", "numba ", "scipy ", "platform ",
-                     "case dam-break: source ddaf", "l0 = 0.02 m", "health: max_speed",
+                     "case dam-break: source mixed", "l0 = 0.02 m", "health: max_speed",
                      "completed: 250 steps"):
         assert expected in log, expected
     frames = [line for line in log.splitlines() if " frame " in line]
@@ -100,7 +102,8 @@ def test_verbose_prints_the_log_lines(tmp_path: Path) -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "mpsflow.cli", "run", "hydrostatic", "--set",
          "particles.spacing=0.02", "--set", "time.end_time=0.004", "--set",
-         "output.frame_interval=0.002", "--verbose", "--out", str(tmp_path / "v")],
+         "output.frame_interval=0.002", "--set", "time.dt_max_per_spacing=0.01", "--verbose",
+         "--out", str(tmp_path / "v")],
         capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "frame 2: step 20" in proc.stderr and "numba" in proc.stderr

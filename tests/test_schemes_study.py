@@ -13,7 +13,9 @@ from mpsflow.methods import SOURCE_TERMS
 from mpsflow.studies import STUDIES, hydrostatic, metrics
 from mpsflow.studies.runner import RunSpec, run_all
 from mpsflow.studies.schemes import (
+    DEFAULT,
     DIMENSIONS,
+    GRID_SETTINGS,
     analyze_schemes,
     schemes,
     schemes_specs,
@@ -26,10 +28,11 @@ FAILING = "kk@hyd30"
 
 def test_grid_is_paper_sources_plus_one_factor_at_a_time() -> None:
     grid = schemes()
-    modern = next(iter(grid.values()))
+    assert next(iter(grid.items())) == (DEFAULT, {})  # the default configuration first
+    modern = list(grid.values())[1]
     for source in SOURCE_TERMS.names():  # (a) every source with the paper's operators
         assert grid[source] == {d.key: d.paper for d in DIMENSIONS} | {"source": source}
-    for label, choice in list(grid.items())[1:]:  # (b) the others differ from one base
+    for label, choice in list(grid.items())[2:]:  # (b) the others differ from one base
         differs = [d.key for d in DIMENSIONS if choice[d.key] != modern[d.key]]
         is_paper = all(choice[d.key] == d.paper for d in DIMENSIONS[1:])
         assert is_paper or len(differs) == 1, label
@@ -38,6 +41,14 @@ def test_grid_is_paper_sources_plus_one_factor_at_a_time() -> None:
     ladder = {s.label.split("@")[1]: s.overrides["time.dt_max"] for s in specs
               if s.label.startswith("ddaf@hyd12")}  # (c) dt_max 1x, 2x, 4x of 0.01 s/m x l0
     assert ladder == pytest.approx({"hyd12-dt1": 1.2e-4, "hyd12-dt2": 2.4e-4, "hyd12-dt4": 4.8e-4})
+    # the grid runs at the paper's cap with the fixed gamma; the default sets nothing
+    # beyond the case (its own scheme and cap), so hyd6 runs it at 0.04 s/m x l0
+    by_label = {s.label: s for s in specs}
+    assert GRID_SETTINGS.items() <= by_label["ddaf@hyd6"].overrides.items()
+    default = by_label[f"{DEFAULT}@hyd6"]
+    assert not any(k.startswith("numerics.") or k in GRID_SETTINGS for k in default.overrides)
+    assert default.resolved()["time"]["dt_max"] == pytest.approx(0.04 * 0.006)
+    assert by_label["ddaf@hyd6"].resolved()["time"]["dt_max"] == pytest.approx(0.01 * 0.006)
 
 
 def test_surface_metrics_on_a_lattice() -> None:
@@ -58,7 +69,8 @@ def test_surface_metrics_on_a_lattice() -> None:
 def study(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Path]]:
     out = tmp_path_factory.mktemp("schemes")
     specs = schemes_specs(True)
-    failing = RunSpec(FAILING, "hydrostatic", {**specs[1].overrides, "numerics.source": "kk",
+    paper_ddaf = next(s for s in specs if s.label == "ddaf@hyd30")
+    failing = RunSpec(FAILING, "hydrostatic", {**paper_ddaf.overrides, "numerics.source": "kk",
                                                "solver.max_iterations": 1,
                                                "health.max_unconverged_steps": 1})
     folders = run_all([*specs, failing], out, workers=2)
@@ -103,7 +115,7 @@ def test_ranking_has_every_scheme_and_reports_the_failure(
             assert error == pytest.approx(runs["mean_error_pct"][
                 list(runs["run"]).index(f"{scheme}@hyd30")], rel=1e-3)
     text = (out / "ranking_schemes.md").read_text()
-    kk_line = next(line for line in text.splitlines() if line.startswith("| 4 | kk |"))
+    kk_line = next(line for line in text.splitlines() if line.startswith("| 5 | kk |"))
     assert "failed (hyd30)" in kk_line and "hyd30: failed:" in kk_line
     assert "—" in text  # the cases the reduced study does not run
     assert (out / "schemes_pressure_top.png").stat().st_size > 10_000

@@ -140,14 +140,16 @@ def test_mixed_is_its_divergence_plus_exactly_the_pnd_term() -> None:
     ctx = context(pos, rng.normal(0.0, 0.1, pos.shape), kind)
     pnd_term = PNDDeviation(relaxation=0.05).divergence(ctx)
     for form in FORMS:
-        alone = source("mixed", mixed_divergence=form, mixed_relaxation=0.0).divergence(ctx)
+        alone = source("mixed", mixed_divergence=form, mixed_relaxation=0.0,
+                       mixed_relaxation_time=0.0).divergence(ctx)
         if form == "mps":
             reference = mps_divergence(pos, ctx.velocity, kind, *ctx.kernel_pairs,
                                        LATTICE.re_pnd, LATTICE.n0)
         else:
             reference = SOURCE_TERMS[form]().divergence(ctx)
         np.testing.assert_array_equal(alone, reference)
-        mixed = source("mixed", mixed_divergence=form, mixed_relaxation=0.05).divergence(ctx)
+        mixed = source("mixed", mixed_divergence=form, mixed_relaxation=0.05,
+                       mixed_relaxation_time=0.0).divergence(ctx)
         np.testing.assert_allclose(mixed - alone, pnd_term, rtol=1e-9,
                                    atol=1e-12 * np.abs(pnd_term).max())
 
@@ -164,11 +166,13 @@ def test_a_relaxation_time_makes_the_pnd_terms_pressure_independent_of_dt() -> N
     rhs = []
     for dt in (DT, 4.0 * DT):
         c = dataclasses.replace(ctx, dt=dt)
-        pnd_part = term.divergence(c) - source("mixed", mixed_relaxation=0.0).divergence(c)
+        pnd_part = term.divergence(c) - source("mixed", mixed_relaxation=0.0,
+                                      mixed_relaxation_time=0.0).divergence(c)
         rhs.append(pnd_part / dt)
         gamma = (dt / (tau * L0)) ** 2
         assert term.gamma(dt) == pytest.approx(gamma, rel=1e-14)
-        per_step = source("mixed", mixed_relaxation=gamma).divergence(c)
+        per_step = source("mixed", mixed_relaxation=gamma,
+                          mixed_relaxation_time=0.0).divergence(c)
         np.testing.assert_allclose(term.divergence(c), per_step, rtol=1e-12, atol=0)
     assert np.abs(rhs[0]).max() > 0.0
     np.testing.assert_allclose(rhs[0], rhs[1], rtol=1e-9, atol=1e-12 * np.abs(rhs[0]).max())
@@ -235,9 +239,17 @@ def test_sources_are_configured_listed_and_refused_in_one_line() -> None:
         assert config.numerics.source == name
     sim = Simulation(case_config("hydrostatic", {
         "particles.spacing": 0.02, "numerics.source": "mixed",
-        "numerics.mixed_divergence": "mps", "numerics.mixed_relaxation": 0.03}))
+        "numerics.mixed_divergence": "mps", "numerics.mixed_relaxation": 0.03,
+        "numerics.mixed_relaxation_time": 0.0}))
     term = sim.scheme.source
     assert (term.name, term.form, term.relaxation) == ("mixed", "mps", 0.03)
+    assert term.gamma(1e-4) == 0.03
+    # a fixed gamma beside the relaxation time (default 0.4) would do nothing: refused
+    with pytest.raises(ConfigError) as err:
+        case_config("hydrostatic", {"numerics.mixed_relaxation": 0.03})
+    assert str(err.value) == (
+        "numerics.mixed_relaxation = 0.03 has no effect while numerics.mixed_relaxation_time = "
+        "0.4 > 0; set numerics.mixed_relaxation_time = 0 to use it")
     sim = Simulation(case_config("hydrostatic", {
         "particles.spacing": 0.02, "numerics.source": "kk", "numerics.kk_deviation": 0.05}))
     assert (sim.scheme.source.alpha, sim.scheme.source.beta) == (0.05, 0.01)

@@ -43,10 +43,12 @@ def _peak_rss_mb() -> float:
 
 
 def bench_step(size: int, steps: int = 40, warmup: int = 5, case: str = "dam-break",
-               source: str = "ddaf", overrides: dict[str, Any] | None = None,
+               source: str | None = None, overrides: dict[str, Any] | None = None,
                checkpoint: str | None = None) -> dict[str, Any]:
     """Time ``steps`` steps of ``case`` at about ``size`` particles after ``warmup`` steps.
 
+    The case runs the default scheme, or with ``source`` that source term in the
+    paper's scheme (:data:`mpsflow.config.PAPER_SCHEME`, as the paper's Table 1).
     ``overrides`` are dotted configuration keys (e.g. ``{"solver.preconditioner":
     "jacobi"}``). With ``checkpoint`` (a checkpoint file of ``mpsflow run``) the run
     continues from that state with its own configuration; ``size``, ``case``,
@@ -55,14 +57,17 @@ def bench_step(size: int, steps: int = 40, warmup: int = 5, case: str = "dam-bre
     import numba
 
     from .cases import case_config
+    from .config import PAPER_SCHEME
     from .simulation import Simulation
 
     baseline = _peak_rss_mb()
     if checkpoint is not None:
         sim = Simulation.from_checkpoint(checkpoint)
-        case, source = sim.config.name, sim.config.numerics.source
+        case = sim.config.name
     else:
-        settings = {"particles.target_count": size, "numerics.source": source}
+        settings: dict[str, Any] = {"particles.target_count": size}
+        if source is not None:
+            settings.update({**PAPER_SCHEME, "numerics.source": source})
         settings.update(overrides or {})
         sim = Simulation(case_config(case, settings))
     for _ in range(warmup):
@@ -79,7 +84,7 @@ def bench_step(size: int, steps: int = 40, warmup: int = 5, case: str = "dam-bre
     peak = _peak_rss_mb()
     return {
         "case": case,
-        "source": source,
+        "source": sim.config.numerics.source,
         "particles": sim.state.n,
         "fluid": sim.state.count(0),
         "spacing": sim.spacing,

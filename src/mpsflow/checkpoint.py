@@ -86,19 +86,35 @@ def to_arrays(snapshot: Snapshot, config: Mapping[str, Any],
     return data
 
 
-#: Configuration keys added after checkpoints were first written, with the value that
-#: reproduces what a run did before the key existed (where it differs from today's
-#: default).
+#: Configuration keys added after runs were first stored, with the value that reproduces
+#: what a run did before the key existed (where it differs from today's default): the
+#: walls of particles, the paper's operators (the default scheme changed in issue 24)
+#: and the mixed source's fixed gamma.
 _KEYS_BEFORE_THEY_EXISTED: dict[tuple[str, str], Any] = {
     ("numerics", "wall_boundary"): "particles",
+    ("numerics", "laplacian"): "sph",
+    ("numerics", "gradient"): "mps",
+    ("numerics", "surface"): "pnd",
+    ("numerics", "shifting"): "none",
+    ("numerics", "mixed_relaxation_time"): 0.0,
 }
 
 
+def stored_config(config: dict[str, Any]) -> dict[str, Any]:
+    """A resolved configuration as a run stored it (a checkpoint's, a run folder's
+    ``config.toml``; plain data), completed in place: a key added since it was written
+    takes the value that reproduces the run's behaviour (:data:`_KEYS_BEFORE_THEY_EXISTED`);
+    other absent keys take their defaults when it is validated."""
+    for (section, key), value in _KEYS_BEFORE_THEY_EXISTED.items():
+        if isinstance(config.get(section), dict):
+            config[section].setdefault(key, value)
+    return config
+
+
 def checkpoint_config(data: Mapping[str, np.ndarray]) -> dict[str, Any]:
-    """The configuration stored in a checkpoint mapping (plain data). A key added since
-    the checkpoint was written takes the value that reproduces the run's behaviour
-    (:data:`_KEYS_BEFORE_THEY_EXISTED`); other absent keys take their defaults. Raises
-    :class:`~mpsflow.stateful.StateError` for a ``config`` entry that is no JSON object."""
+    """The configuration stored in a checkpoint mapping (plain data, :func:`stored_config`).
+    Raises :class:`~mpsflow.stateful.StateError` for a ``config`` entry that is no JSON
+    object."""
     check_format(data)
     try:
         config = json.loads(str(data["config"]))
@@ -106,10 +122,7 @@ def checkpoint_config(data: Mapping[str, np.ndarray]) -> dict[str, Any]:
         raise StateError("config", f"unreadable ({type(exc).__name__}: {exc})") from None
     if not isinstance(config, dict):
         raise StateError("config", f"a JSON {type(config).__name__}, not a configuration")
-    for (section, key), value in _KEYS_BEFORE_THEY_EXISTED.items():
-        if isinstance(config.get(section), dict):
-            config[section].setdefault(key, value)
-    return config
+    return stored_config(config)
 
 
 def check_format(data: Mapping[str, np.ndarray]) -> None:

@@ -475,7 +475,8 @@ def study(name: str | None, out_dir: Path | None, reduced: bool, workers: int | 
               "for several thread counts, the speed-up of paired runs")
 @click.option("--case", "case_name", default="dam-break", show_default=True,
               help="built-in case")
-@click.option("--source", default="ddaf", show_default=True, help="PPE source term")
+@click.option("--source", default=None, help="a PPE source term, run in the paper's scheme "
+              "(its operators and dt cap, as its Table 1); default: the default scheme")
 @click.option("--set", "settings", multiple=True, metavar="KEY=VALUE",
               help="configuration override, e.g. solver.preconditioner=jacobi")
 @click.option("--checkpoint", type=click.Path(path_type=Path, exists=True, dir_okay=False),
@@ -484,7 +485,7 @@ def study(name: str | None, out_dir: Path | None, reduced: bool, workers: int | 
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None,
               help="also write the results as JSON")
 def bench(sizes: str, threads: str | None, steps: int, warmup: int, repeat: int, case_name: str,
-          source: str, settings: tuple[str, ...], json_path: Path | None,
+          source: str | None, settings: tuple[str, ...], json_path: Path | None,
           checkpoint: Path | None) -> None:
     """Time the full step on this machine: particle-steps/s, phases, PPE iterations, memory.
 
@@ -505,7 +506,7 @@ def bench(sizes: str, threads: str | None, steps: int, warmup: int, repeat: int,
         _fail(f"--sizes/--threads: comma-separated integers expected, got {sizes!r}/{threads!r}")
     if case_name not in CASES:
         _fail(f"unknown case {case_name!r}; allowed: {', '.join(CASES)}")
-    if source not in SOURCE_TERMS:
+    if source is not None and source not in SOURCE_TERMS:
         _fail(SOURCE_TERMS.unknown(source))
     try:
         overrides = {".".join(path): value for path, value in map(parse_override, settings)}
@@ -520,9 +521,12 @@ def bench(sizes: str, threads: str | None, steps: int, warmup: int, repeat: int,
             stored = _checkpoint.checkpoint_config(read_checkpoint(checkpoint))
         except (OSError, ValueError, KeyError) as exc:
             _fail(f"--checkpoint {str(checkpoint)!r}: not a readable checkpoint ({exc})")
-        case_name, source = stored.get("name", case_name), stored["numerics"]["source"]
+        case_name = stored.get("name", case_name)
+        scheme = f"the checkpoint's scheme ({stored['numerics']['source']})"
         size_list = [0]  # the checkpoint's own particles
-    console.print(f"mpsflow {__version__} bench: {case_name}, {source}; {_bench.machine()}")
+    else:
+        scheme = ("the default scheme" if source is None else f"the paper's scheme, {source}")
+    console.print(f"mpsflow {__version__} bench: {case_name}, {scheme}; {_bench.machine()}")
     total = repeat * len(size_list) * len(thread_list)
     with console.status(f"run 1 of {total}") as status:
         done = 0

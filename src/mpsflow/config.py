@@ -64,6 +64,14 @@ MAX_ACCELERATION: float = 1e4
 #: Smallest non-zero output interval (s): a schedule finer than this would stall a step.
 MIN_INTERVAL: float = 1e-6
 
+#: The paper's scheme as dotted overrides (equations.md sections 6-10, 15): DDAF (a
+#: study sets its own ``numerics.source``), the SPH Laplacian, the MPS gradient, the PND
+#: surface test, no shifting, and the dt cap 0.01 s/m x l0. The paper's studies run
+#: with it, so their numbers do not move with the default scheme.
+PAPER_SCHEME: dict[str, Any] = {
+    "numerics.source": "ddaf", "numerics.laplacian": "sph", "numerics.gradient": "mps",
+    "numerics.surface": "pnd", "numerics.shifting": "none", "time.dt_max_per_spacing": 0.01}
+
 
 class ConfigError(ValueError):
     """A configuration that cannot run; ``str(err)`` is a one-line explanation in the terms
@@ -210,6 +218,8 @@ def _registered(registry: Registry, value: Any) -> str:
 class Numerics(_Model):
     """Discretisation choices (lengths in units of l0).
 
+    The defaults are the default scheme, the best measured by the ``schemes`` study
+    (docs/validation/schemes.md); :data:`PAPER_SCHEME` restores the paper's.
     Besides these fields, every option a registered component declares
     (:func:`mpsflow.methods.numerics_options`) is a key of this section, validated
     against its own bounds and filled with its default.
@@ -217,10 +227,10 @@ class Numerics(_Model):
 
     model_config = ConfigDict(extra="allow", validate_default=True, allow_inf_nan=False)
 
-    source: str = _choice(SOURCE_TERMS, "ddaf")
-    laplacian: str = _choice(LAPLACIANS, "sph")
+    source: str = _choice(SOURCE_TERMS, "mixed")
+    laplacian: str = _choice(LAPLACIANS, "hl")
     density_model: str = _choice(DENSITY_MODELS, "summation")
-    gradient: str = _choice(GRADIENTS, "mps")
+    gradient: str = _choice(GRADIENTS, "mps-gc")
     smoothing_length: float = Field(1.3, ge=0.8, le=3.0, description="kernel h (l0)")
     pnd_radius: float = Field(2.1, ge=1.2, le=5.0, description="r_e of PND and gradient (l0)")
     laplacian_radius: float = Field(4.0, ge=1.2, le=6.0, description="r_e of MPS Laplacian (l0)")
@@ -231,8 +241,8 @@ class Numerics(_Model):
     collision: bool | str = Field(
         True, description="collision model: true (the first of "
         f"{', '.join(COLLISION_MODELS.names())}), false (none) or a model's name")
-    surface: str = _choice(SURFACE_DETECTORS, "pnd")
-    shifting: str = _choice(SHIFTING_MODELS, "none")
+    surface: str = _choice(SURFACE_DETECTORS, "asymmetry")
+    shifting: str = _choice(SHIFTING_MODELS, "optimized")
     wall_boundary: str = _choice(WALL_BOUNDARIES, "no-penetration")
     compressibility: float = Field(0.45e-9, ge=0, le=1e-5, description="alpha_c (1/Pa)")
     clip_negative_pressure: bool = Field(True, description="set p < 0 to 0 after the solve")
@@ -276,6 +286,12 @@ class Numerics(_Model):
             except ValidationError as exc:
                 msg = exc.errors(include_url=False)[0]["msg"]
                 raise ConfigError(f"numerics.{key} = {value!r}: {msg}") from None
+        for key, (opt, _) in numerics_options().items():
+            other = opt.superseded_by
+            if other and given.get(key, opt.default) != opt.default and extra[other] > 0:
+                raise ConfigError(
+                    f"numerics.{key} = {given[key]!r} has no effect while numerics.{other} = "
+                    f"{extra[other]!r} > 0; set numerics.{other} = 0 to use it")
         return self
 
 
@@ -299,7 +315,10 @@ class Time(_Model):
         "the first step that reaches it (steps are not shortened)")
     courant: float = Field(0.2, gt=0, le=1, description="Courant number C: dt <= C l0 / u_max")
     dt_max: Annotated[float | None, _within(1e-9, 10.0, "s")] = Field(
-        None, gt=0, description="largest dt (s); default 0.01 s/m x l0")
+        None, gt=0, description="largest dt (s); default dt_max_per_spacing x l0")
+    dt_max_per_spacing: Annotated[float, _within(1e-6, 1.0, "s/m")] = Field(
+        0.04, gt=0, description="dt_max when time.dt_max is not given, in s per metre of "
+        "spacing (0.01: the paper's cap; 0.04: the default scheme's, docs/validation/schemes.md)")
     dt_fixed: Annotated[float | None, _within(1e-9, 10.0, "s")] = Field(
         None, gt=0, description="fixed dt (s), overrides adaptive dt")
     dt_control: DtControl = Field(

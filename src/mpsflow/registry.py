@@ -41,7 +41,9 @@ class Option:
     ``annotation`` is the value's type (``float``, ``int``, ``bool``) or a
     ``typing.Literal`` of the allowed strings; ``constraints`` are pydantic's numeric
     bounds (``gt``, ``ge``, ``lt``, ``le``); a length in units of l0 or h is scaled to
-    metres by :meth:`Component.from_settings`.
+    metres by :meth:`Component.from_settings`. ``superseded_by`` names another option
+    of the same section that, while it is > 0, makes this one ineffective (the
+    configuration refuses this one then, unless it is at its default).
     """
 
     key: str
@@ -50,14 +52,15 @@ class Option:
     unit: str
     annotation: Any = float
     constraints: tuple[tuple[str, float], ...] = ()
+    superseded_by: str = ""
 
 
 def option(key: str, default: Any, description: str, unit: str, annotation: Any = float,
-           **constraints: float) -> Any:
+           superseded_by: str = "", **constraints: float) -> Any:
     """A dataclass field of a component that users set as ``<section>.<key>``."""
     return dataclasses.field(default=default, metadata={
         "option": Option(key, default, description, unit, annotation,
-                         tuple(sorted(constraints.items())))})
+                         tuple(sorted(constraints.items())), superseded_by)})
 
 
 class Component:

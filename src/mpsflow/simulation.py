@@ -49,10 +49,6 @@ from .probes import HeightGauge, ProbeRecorder, Sensor
 from .stateful import Entry, Stateful, entry
 from .timestep import next_dt, stability_limit
 
-#: dt_max default per metre of spacing (equations.md section 15): 0.01 s/m x l0.
-DT_MAX_PER_SPACING: float = 0.01
-
-
 #: Configuration keys that may change when a run is resumed (prefixes of dotted keys).
 RESUMABLE_KEYS: tuple[str, ...] = ("time.end_time", "output.", "health.", "description")
 
@@ -146,7 +142,7 @@ def resolve_config(config: CaseConfig) -> CaseConfig:
     data = to_dict(config)
     data["particles"] = {"spacing": l0}
     if config.time.dt_max is None:
-        data["time"]["dt_max"] = DT_MAX_PER_SPACING * l0
+        data["time"]["dt_max"] = config.time.dt_max_per_spacing * l0
     return validate_config(data)
 
 
@@ -200,7 +196,8 @@ class Simulation:
         health = self.config.health
         dt_min = health.dt_min
         if dt_min is None and self.config.time.dt_fixed is None:
-            dt_min = DT_MIN_FRACTION * (self.config.time.dt_max or DT_MAX_PER_SPACING * l0)
+            dt_min = DT_MIN_FRACTION * (self.config.time.dt_max
+                                        or self.config.time.dt_max_per_spacing * l0)
         max_speed = health.max_speed
         if max_speed is None and self.config.reference_speed() > 0.0:
             max_speed = health.speed_factor * self.config.reference_speed()
@@ -378,7 +375,7 @@ class Simulation:
         t = self.config.time
         if t.dt_fixed is not None:
             return t.dt_fixed
-        dt_max = t.dt_max if t.dt_max is not None else DT_MAX_PER_SPACING * self.spacing
+        dt_max = t.dt_max if t.dt_max is not None else t.dt_max_per_spacing * self.spacing
         u_max = float(max_speed(self.state.velocity, self.state.kind, ALL_KINDS))
         limit = stability_limit(u_max, self.spacing, t.courant, dt_max)
         return next_dt(t.dt_control, limit, self.clock.dt, dt_max, t.dt_growth)

@@ -58,14 +58,15 @@ CASES: dict[str, CaseInfo] = {
 
 def _shortcuts(source: str | None, spacing: float | None, end_time: float | None,
                overrides: dict[str, Any] | None) -> dict[str, Any]:
-    merged: dict[str, Any] = {}
+    """``overrides`` with the named shortcuts on top (``source="bdaf", **PAPER_SCHEME``
+    is BDAF in the paper's scheme)."""
+    merged: dict[str, Any] = dict(overrides or {})
     if source is not None:
         merged["numerics.source"] = source
     if spacing is not None:
         merged["particles.spacing"] = spacing
     if end_time is not None:
         merged["time.end_time"] = end_time
-    merged.update(overrides or {})
     return merged
 
 

@@ -159,10 +159,11 @@ class Mixed(SourceTerm):
     the paper; rubensamarojr/polymps ``solvePressurePoissonPndDivU`` has one). gamma = 0
     gives the divergence form alone, bit for bit.
 
-    gamma is per step, so the PND term's pressure goes with gamma / dt^2. With a
-    relaxation time tau > 0 (``mixed_relaxation_time``, tau = value x l0) gamma is
-    (dt / tau)^2, at most 1: the term's pressure, rho (n* - n0) / (n0 tau^2) times the
-    inverse Laplacian, is then the same at every dt (docs/methods.md, "mixed").
+    A fixed gamma is per step, so the PND term's pressure goes with gamma / dt^2. With a
+    relaxation time tau > 0 (``mixed_relaxation_time``, tau = value x l0; the default)
+    gamma is (dt / tau)^2, at most 1: the term's pressure, rho (n* - n0) / (n0 tau^2)
+    times the inverse Laplacian, is then the same at every dt (docs/methods.md, "mixed");
+    ``mixed_relaxation_time = 0`` gives Tanaka & Masunaga's fixed gamma.
     """
 
     name = "mixed"
@@ -173,11 +174,13 @@ class Mixed(SourceTerm):
                              f"divergence of the mixed source: {', '.join(get_args(MixedForm))}",
                              "-", annotation=MixedForm)
     relaxation: float = option("mixed_relaxation", 0.01,
-                               "gamma of the mixed source's PND term", "-", ge=0, le=1)
+                               "gamma of the mixed source's PND term, per step (used while "
+                               "mixed_relaxation_time = 0)", "-",
+                               superseded_by="mixed_relaxation_time", ge=0, le=1)
     relaxation_time: float = option(
-        "mixed_relaxation_time", 0.0, "tau of the mixed source's PND term in s per metre of "
-        "spacing (tau = value x l0); > 0 replaces gamma by (dt / tau)^2, at most 1", SPACING_UNIT,
-        ge=0, le=100)
+        "mixed_relaxation_time", 0.4, "tau of the mixed source's PND term in s per metre of "
+        "spacing (tau = value x l0); > 0 replaces gamma by (dt / tau)^2, at most 1; 0: the "
+        "fixed gamma mixed_relaxation", SPACING_UNIT, ge=0, le=100)
 
     def gamma(self, dt: float) -> float:
         """gamma of a step of ``dt``: ``mixed_relaxation``, or (dt / tau)^2 (at most 1)."""

@@ -21,7 +21,9 @@ Impact metrics (both dam breaks, H the initial column height): the arrival at a
 sensor is the first probe sample above ARRIVAL_FRACTION rho g H; the first
 impact peak is the largest sample within IMPACT_WINDOW sqrt(H/g) after it
 (raw probe samples, no smoothing). The noise index is that of the hydrostatic
-study (:func:`.metrics.noise_index`), over the whole series.
+study (:func:`.metrics.noise_index`), over the whole series. Every run uses the
+paper's scheme (:data:`mpsflow.config.PAPER_SCHEME`) with its source term; the
+default scheme is measured on the same cases by the ``schemes`` study.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from .. import io
 from ..cases import zhou
 from ..cases.dam_break import COLUMN_HEIGHT, PROBE_A, SENSOR_A, TANK_WIDTH
 from ..cases.martin_moyce import COLUMN_WIDTH, surge_front
-from ..config import ConfigError
+from ..config import PAPER_SCHEME, ConfigError
 from ..particles import FLUID
 from . import metrics
 from .hydrostatic import COLORS, SOURCES, _frames, _plt, plot_series, plot_snapshots, spacing_of
@@ -70,8 +72,8 @@ def martin_moyce_specs(reduced: bool = False) -> list[RunSpec]:
     divisions = (8, 12) if reduced else (15, 25, 40)
     end = 0.18 if reduced else 0.3
     return [RunSpec(f"{src}-L{n}", "martin-moyce",
-                    {"particles.spacing": COLUMN_WIDTH / n, "numerics.source": src,
-                     "time.end_time": end})
+                    {**PAPER_SCHEME, "particles.spacing": COLUMN_WIDTH / n,
+                     "numerics.source": src, "time.end_time": end})
             for n in divisions for src in SOURCES]
 
 
@@ -259,7 +261,8 @@ def _formulas_scale(reduced: bool) -> dict[str, Any]:
 def formulas_specs(reduced: bool = False) -> list[RunSpec]:
     """Runs of dam-break-formulas: the ``dam-break`` case once per source term."""
     extra = _formulas_scale(reduced)["overrides"]
-    return [RunSpec(src, "dam-break", {**extra, "numerics.source": src}) for src in SOURCES]
+    return [RunSpec(src, "dam-break", {**PAPER_SCHEME, **extra, "numerics.source": src})
+            for src in SOURCES]
 
 
 FORMULAS_COLUMNS: dict[str, str] = {
@@ -343,11 +346,12 @@ def zhou_specs(reduced: bool = False) -> list[RunSpec]:
     """DDAF at l0 = 20 mm and 10 mm, the other sources at 20 mm; reduced: DDAF, 20 mm, 0.8 s."""
     if reduced:
         return [RunSpec("ddaf-l20", "zhou-1999",
-                        {"time.end_time": 0.8, "output.frame_interval": 0.1})]
-    others = [RunSpec(f"{src}-l20", "zhou-1999", {"numerics.source": src})
+                        {**PAPER_SCHEME, "time.end_time": 0.8, "output.frame_interval": 0.1})]
+    others = [RunSpec(f"{src}-l20", "zhou-1999", {**PAPER_SCHEME, "numerics.source": src})
               for src in SOURCES if src != "ddaf"]
-    return [RunSpec("ddaf-l20", "zhou-1999"),
-            RunSpec("ddaf-l10", "zhou-1999", {"particles.spacing": 0.01}), *others]
+    return [RunSpec("ddaf-l20", "zhou-1999", dict(PAPER_SCHEME)),
+            RunSpec("ddaf-l10", "zhou-1999", {**PAPER_SCHEME, "particles.spacing": 0.01}),
+            *others]
 
 
 ZHOU_COLUMNS: dict[str, str] = {

@@ -10,8 +10,9 @@
   gradient (an alternative reading of the paper's "Newton's second law with two
   particles"), ranked by the same metrics.
 
-Nothing here is tuned to make a formula win: every run uses the project's
-defaults (equations.md section 15) except the one parameter a study varies.
+Nothing here is tuned to make a formula win: every run uses the paper's scheme
+(:data:`mpsflow.config.PAPER_SCHEME`, equations.md section 15) except the one
+parameter a study varies.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 
 from .. import io
 from ..cases.hydrostatic import HEIGHT, PROBE_P, WIDTH
+from ..config import PAPER_SCHEME
 from ..particles import FLUID, WALL
 from . import metrics
 from .runner import RunSpec, failure
@@ -58,7 +60,7 @@ def _base(spacing_or_count: dict[str, Any], end_time: float, frame_interval: flo
 def formulas_specs(reduced: bool = False) -> list[RunSpec]:
     """Runs of hydrostatic-formulas: one per source term at the base resolution."""
     sc = _scale(reduced)
-    return [RunSpec(src, "hydrostatic", _base({"particles.spacing": sc["spacing"]},
+    return [RunSpec(src, "hydrostatic", _base({**PAPER_SCHEME, "particles.spacing": sc["spacing"]},
                                               sc["end_time"], sc["frame_interval"],
                                               **{"numerics.source": src}))
             for src in SOURCES]
@@ -68,14 +70,14 @@ def resolution_specs(reduced: bool = False) -> list[RunSpec]:
     """Runs of hydrostatic-resolution: every source at every particle count."""
     sc = _scale(reduced)
     return [RunSpec(f"{src}-n{count}", "hydrostatic",
-                    _base({"particles.target_count": count}, sc["end_time"],
+                    _base({**PAPER_SCHEME, "particles.target_count": count}, sc["end_time"],
                           sc["end_time"] / 2, **{"numerics.source": src}))
             for count in sc["counts"] for src in SOURCES]
 
 
 #: One-factor-at-a-time variations around the defaults (label -> overrides).
 def _variants(spacing: float) -> dict[str, dict[str, Any]]:
-    dt_default = 0.01 * spacing
+    dt_default = PAPER_SCHEME["time.dt_max_per_spacing"] * spacing
     return {
         "default": {},
         "density-constant": {"numerics.density_model": "constant"},
@@ -94,12 +96,14 @@ def sensitivity_specs(reduced: bool = False) -> list[RunSpec]:
     for name, extra in _variants(spacing).items():
         for src in SOURCES:
             specs.append(RunSpec(f"{src}-{name}", "hydrostatic",
-                                 _base({"particles.spacing": spacing}, sc["end_time"],
-                                       sc["end_time"] / 2, **{"numerics.source": src}, **extra)))
+                                 _base({**PAPER_SCHEME, "particles.spacing": spacing},
+                                       sc["end_time"], sc["end_time"] / 2,
+                                       **{"numerics.source": src}, **extra)))
         specs.append(RunSpec(f"sdaf+sphgrad-{name}", "hydrostatic",
-                             _base({"particles.spacing": spacing}, sc["end_time"],
-                                   sc["end_time"] / 2, **{"numerics.source": "sdaf",
-                                                          "numerics.gradient": "sph"}, **extra)))
+                             _base({**PAPER_SCHEME, "particles.spacing": spacing},
+                                   sc["end_time"], sc["end_time"] / 2,
+                                   **{"numerics.source": "sdaf", "numerics.gradient": "sph"},
+                                   **extra)))
     return specs
 
 

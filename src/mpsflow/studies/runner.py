@@ -29,7 +29,7 @@ from typing import Any
 
 from .. import io
 from ..cases import case_config
-from ..checkpoint import CHECKPOINT_NAME
+from ..checkpoint import CHECKPOINT_NAME, stored_config
 from ..config import ConfigError, to_dict, validate_config
 from ..memory import keep_freed_memory
 from ..simulation import Simulation, SimulationError, resolve_config
@@ -105,13 +105,23 @@ def _init_worker(pool_worker: bool = True) -> None:
 def _same_config(spec: RunSpec, run_dir: Path) -> bool:
     """True when ``run_dir/config.toml`` is the configuration of ``spec``.
 
-    Compared as validated configurations, so options added later take their defaults.
+    Compared as validated configurations, the stored one completed as the version that
+    wrote it ran (:func:`mpsflow.checkpoint.stored_config`), without the keys that do not
+    change a resolved run.
     """
     try:
-        stored = to_dict(validate_config(tomllib.loads((run_dir / "config.toml").read_text())))
+        stored = to_dict(validate_config(stored_config(
+            tomllib.loads((run_dir / "config.toml").read_text()))))
     except (OSError, tomllib.TOMLDecodeError, ConfigError):
         return False
-    return stored == spec.resolved()
+    return _run_defining(stored) == _run_defining(spec.resolved())
+
+
+def _run_defining(resolved: dict[str, Any]) -> dict[str, Any]:
+    """``resolved`` without ``time.dt_max_per_spacing``, which its explicit dt_max makes
+    irrelevant to the run."""
+    time = {k: v for k, v in resolved["time"].items() if k != "dt_max_per_spacing"}
+    return {**resolved, "time": time}
 
 
 def _resumable(spec: RunSpec, run_dir: Path) -> Simulation | None:

@@ -9,7 +9,7 @@ later joins without editing this module; a scheme's label names its components
 Pruning (the full factorial, 8 x 3 x 6 x shiftings x detectors x walls, is too big):
 
 a. *paper*: every source with the paper's operators: SPH Laplacian, MPS gradient,
-   no shifting, PND surface test (and today's default no-penetration walls);
+   no shifting, PND surface test (and the no-penetration walls);
 b. *one factor at a time* around a *modern* base: for each dimension the first of
    its preferred names that is registered (source ecs, hs, kk, mixed; Laplacian hl;
    gradient mps-gc, gc, cmps-gc, cmps (the CMPS numerator as reconstructed has no
@@ -18,8 +18,13 @@ b. *one factor at a time* around a *modern* base: for each dimension the first o
    asymmetry, neighbor-count; walls no-penetration), else any name that is not the
    paper's, else the paper's; then every other registered name of each dimension
    alone, the others kept at the base;
-c. the dt_max ladder 1x, 2x, 4x of today's cap (0.01 s/m x l0) for every scheme, on
-   the hydrostatic 12 mm tank.
+c. the dt_max ladder 1x, 2x, 4x of the paper's cap (0.01 s/m x l0) for every scheme,
+   on the hydrostatic 12 mm tank.
+
+Every scheme of the grid runs at the paper's dt cap, with Tanaka & Masunaga's fixed
+gamma for ``mixed`` (:data:`GRID_SETTINGS`). Beside the grid, ``default`` is the
+package's default configuration as it is when the study is called (its own scheme
+and dt cap), on the same cases.
 
 Labels: the source, then ``+<dimension>-<name>`` for each component that is not the
 paper's (``lap``, ``grad``, ``shift``, ``surf``, ``wall``): ``ddaf`` is the paper's
@@ -35,7 +40,7 @@ tag        run                                                  from
 mm15       Martin & Moyce, L/l0 = 15, 0.3 s                     martin-moyce
 hyd12-dt4  hydrostatic, l0 = 12 mm, 10 s, dt_max 4x             hydrostatic-*
 hyd12-dt2  the same, dt_max 2x
-hyd12-dt1  the same, today's dt_max
+hyd12-dt1  the same, the paper's dt_max
 mm25       Martin & Moyce, L/l0 = 25
 db5        ``dam-break`` (Hu & Kashiwagi), l0 = 5 mm, 1 s        dam-break-formulas
 zhou20     ``zhou-1999``, l0 = 20 mm                            zhou-1999
@@ -44,7 +49,8 @@ hyd6       hydrostatic, l0 = 6 mm (5872 particles), 10 s
 zhou10     ``zhou-1999``, l0 = 10 mm
 =========  ===================================================  =====================
 
-The reduced study (CI) runs three schemes (modern base, paper DDAF and BDAF) on the
+The reduced study (CI) runs the default and three schemes (modern base, paper DDAF and
+BDAF) on the
 hydrostatic tank at l0 = 30 mm for 0.3 s (tag hyd30), which stands in for hyd6 in
 the ranking.
 
@@ -94,6 +100,7 @@ from ..cases import zhou
 from ..cases.dam_break import COLUMN_HEIGHT, TANK_WIDTH
 from ..cases.hydrostatic import HEIGHT, PROBE_P, WIDTH
 from ..cases.martin_moyce import surge_front
+from ..config import PAPER_SCHEME
 from ..methods import (
     GRADIENTS,
     LAPLACIANS,
@@ -104,7 +111,6 @@ from ..methods import (
 )
 from ..particles import FLUID
 from ..registry import Registry
-from ..simulation import DT_MAX_PER_SPACING
 from . import dam_break, hydrostatic, metrics
 from .runner import RunSpec, failure
 
@@ -115,6 +121,15 @@ DEEP: float = 3.0
 BIN: float = 2.0
 #: Noise index of p_A of DDAF in ``dam-break`` at 5 mm before issue 24 (Pa); target: a quarter.
 DDAF_DAM_BREAK_NOISE: float = 258.0
+#: The paper's dt cap (s per metre of spacing): the grid's schemes run at it, the
+#: hydrostatic ladder's dt_max are multiples of it.
+PAPER_DT_CAP: float = PAPER_SCHEME["time.dt_max_per_spacing"]
+#: Settings of every scheme of the grid beside its components: the paper's dt cap and
+#: Tanaka & Masunaga's fixed gamma for ``mixed`` (the default scheme has neither).
+GRID_SETTINGS: dict[str, Any] = {"time.dt_max_per_spacing": PAPER_DT_CAP,
+                                 "numerics.mixed_relaxation_time": 0.0}
+#: Label of the package's default configuration, run beside the grid at its own settings.
+DEFAULT: str = "default"
 
 
 @dataclass(frozen=True)
@@ -153,7 +168,8 @@ def scheme_label(choice: dict[str, str]) -> str:
 
 
 def schemes(reduced: bool = False) -> dict[str, dict[str, str]]:
-    """The pruned grid, label -> component per dimension: modern base, paper, variants."""
+    """The pruned grid, label -> component per dimension: modern base, paper, variants;
+    first the package's default configuration, :data:`DEFAULT`, which sets none."""
     modern = {d.key: d.base() for d in DIMENSIONS}
     paper = {d.key: d.paper for d in DIMENSIONS}
     if reduced:
@@ -162,7 +178,7 @@ def schemes(reduced: bool = False) -> dict[str, dict[str, str]]:
         grid = [modern, *({**paper, "source": s} for s in SOURCE_TERMS.names()),
                 *({**modern, d.key: name} for d in DIMENSIONS for name in d.registry.names()
                   if name != modern[d.key])]
-    out: dict[str, dict[str, str]] = {}
+    out: dict[str, dict[str, str]] = {DEFAULT: {}}
     for choice in grid:
         out.setdefault(scheme_label(choice), choice)
     return out
@@ -179,18 +195,19 @@ class CaseRun:
 
 
 def _ddaf_overrides(specs: Iterable[RunSpec]) -> dict[str, dict[str, Any]]:
-    """The overrides of another study's DDAF runs, by label, without ``numerics.source``."""
-    return {s.label: {k: v for k, v in s.overrides.items() if k != "numerics.source"}
+    """The case settings of another study's DDAF runs, by label: their overrides without
+    the paper's scheme (:data:`mpsflow.config.PAPER_SCHEME`)."""
+    return {s.label: {k: v for k, v in s.overrides.items() if k not in PAPER_SCHEME}
             for s in specs if s.overrides.get("numerics.source", "ddaf") == "ddaf"}
 
 
 def _hydrostatic(tag: str, spacing: float, end_time: float, frame_interval: float,
-                 dt_factor: float = 1.0) -> CaseRun:
-    """The hydrostatic tank at ``spacing`` with the hydrostatic studies' run settings and
-    dt_max = ``dt_factor`` x today's cap."""
+                 dt_factor: float | None = None) -> CaseRun:
+    """The hydrostatic tank at ``spacing`` with the hydrostatic studies' run settings;
+    with ``dt_factor``, dt_max = ``dt_factor`` x the paper's cap for every scheme."""
+    dt = {} if dt_factor is None else {"time.dt_max": dt_factor * PAPER_DT_CAP * spacing}
     return CaseRun(tag, "hydrostatic", "hydrostatic", hydrostatic._base(
-        {"particles.spacing": spacing}, end_time, frame_interval,
-        **{"time.dt_max": dt_factor * DT_MAX_PER_SPACING * spacing}))
+        {"particles.spacing": spacing}, end_time, frame_interval, **dt))
 
 
 def case_runs(reduced: bool = False) -> list[CaseRun]:
@@ -212,10 +229,12 @@ def case_runs(reduced: bool = False) -> list[CaseRun]:
 
 
 def schemes_specs(reduced: bool = False) -> list[RunSpec]:
-    """Every scheme on every case, case by case in run order (module doc)."""
+    """Every scheme on every case, case by case in run order (module doc): a grid
+    scheme with :data:`GRID_SETTINGS` and its components, the default with neither."""
     grid = schemes(reduced)
     return [RunSpec(f"{label}@{c.tag}", c.case,
-                    {**c.overrides, **{f"numerics.{k}": v for k, v in choice.items()}})
+                    {**c.overrides, **(GRID_SETTINGS if choice else {}),
+                     **{f"numerics.{k}": v for k, v in choice.items()}})
             for c in case_runs(reduced) for label, choice in grid.items()]
 
 
@@ -570,7 +589,7 @@ def write_ranking(rows: dict[str, dict[str, Any]], out: Path, reduced: bool) -> 
 
 
 def _plot_error_vs_dt(rows: dict[str, dict[str, Any]], out: Path) -> Path | None:
-    """|mean error at P| against dt_max / today's cap (hyd12), one line per scheme."""
+    """|mean error at P| against dt_max / the paper's cap (hyd12), one line per scheme."""
     lines: dict[str, list[tuple[int, float]]] = {}
     for row in rows.values():
         if row["case"].startswith("hyd12-dt") and row["status"] == "ok":
@@ -586,7 +605,7 @@ def _plot_error_vs_dt(rows: dict[str, dict[str, Any]], out: Path) -> Path | None
     ax.axhline(1.5, color="k", ls=":", lw=0.8, label="target at 4x: 1.5 %")
     ax.set_xscale("log", base=2)
     ax.set_xticks([1, 2, 4], ["1x", "2x", "4x"])
-    ax.set_xlabel("dt_max / today's cap (0.01 s/m x l0)")
+    ax.set_xlabel("dt_max / the paper's cap (0.01 s/m x l0)")
     ax.set_ylabel("|mean error at P| (% of rho g h)")
     ax.set_title("hydrostatic tank, l0 = 12 mm, 0.2-10 s", fontsize=9)
     ax.grid(alpha=0.3)
