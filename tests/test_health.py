@@ -18,8 +18,9 @@ from mpsflow.io import read_checkpoint, read_csv
 from mpsflow.particles import FLUID
 from mpsflow.simulation import Simulation, SimulationError
 
-#: Coarse, short runs (a few hundred particles).
-COARSE = {"spacing": 0.02, "output__frame_interval": 0.004}
+#: Coarse, short runs (a few hundred particles), at the paper's dt cap (dt = 2e-4 s,
+#: which the messages' times below assume).
+COARSE = {"spacing": 0.02, "output__frame_interval": 0.004, "time__dt_max_per_spacing": 0.01}
 
 
 def fault_after(monkeypatch: pytest.MonkeyPatch, step: int, fault, before: bool = False
@@ -147,12 +148,13 @@ def test_ppe_not_converging_stops_or_warns(tmp_path: Path) -> None:
 
 
 def test_losing_fluid_through_the_domain_boundary_stops() -> None:
-    # a free-falling block with no tank, in a domain 1 cm deeper than the block
+    # a free-falling block with no tank, in a domain 1 cm deeper than the block; without
+    # shifting it falls as one, so its bottom row leaves together
     sim = Simulation.from_dict({
         "name": "drop", "particles": {"spacing": 0.02},
         "fluid": [{"lower": [0.0, 0.1], "upper": [0.1, 0.2]}],
         "domain": {"lower": [-0.1, 0.09], "upper": [0.2, 0.3]},
-        "time": {"end_time": 0.2},
+        "time": {"end_time": 0.2}, "numerics": {"shifting": "none"},
     })
     with pytest.raises(SimulationError, match=r"^step \d+, t = [\d.]+ s: 5 of 25 fluid particles "
                        r"\(20 %\) have left the domain \[-0.1, 0.09\]..\[0.2, 0.3\]; allowed: "

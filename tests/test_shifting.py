@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from mpsflow import operators as op
 from mpsflow.cases import case_config
+from mpsflow.config import PAPER_SCHEME
 from mpsflow.methods import SHIFTING_MODELS, Lattice, StepPairs
 from mpsflow.neighbors import NeighborList, find_pairs
 from mpsflow.particles import DUMMY, FLUID, WALL
@@ -162,9 +163,11 @@ def test_the_displacement_is_capped(name: str) -> None:
     assert length.max() >= 0.1 * L0 * (1 - 1e-12)
 
 
-def test_shifting_is_off_by_default_and_configurable() -> None:
+def test_shifting_is_on_by_default_off_in_the_papers_scheme_and_configurable() -> None:
     base = {"particles.spacing": 0.02, "time.dt_fixed": 5e-4}
-    assert Simulation(case_config("hydrostatic", base)).scheme.shifting.name == "none"
+    assert Simulation(case_config("hydrostatic", base)).scheme.shifting.name == "optimized"
+    paper = Simulation(case_config("hydrostatic", base | PAPER_SCHEME))
+    assert paper.scheme.shifting.name == "none"
     sim = Simulation(case_config("hydrostatic", base | {
         "numerics.shifting": "fickian", "numerics.shifting_coefficient": 1.5,
         "numerics.shifting_max": 0.1, "numerics.shifting_tensile": 0.0,

@@ -87,6 +87,31 @@ def test_sensitivity_study(tmp_path: Path) -> None:
     assert "sdaf+sphgrad-default" in list(table["run"])
 
 
+@pytest.mark.parametrize("name", ["hydrostatic-formulas", "hydrostatic-resolution",
+                                  "hydrostatic-sensitivity", "martin-moyce",
+                                  "dam-break-formulas", "zhou-1999"])
+def test_the_papers_studies_run_the_papers_scheme(name: str) -> None:
+    # the default scheme changed (issue 24); the paper's studies keep its operators and
+    # its dt cap, 0.01 s/m x l0, so their numbers stay those of the paper's scheme
+    specs = STUDIES[name].specs(False)
+    for spec in specs:
+        if "particles.target_count" in spec.overrides:
+            continue  # resolving the spacing of a count is a geometry search; below
+        numerics = case_config(spec.case, dict(spec.overrides)).numerics
+        assert (numerics.laplacian, numerics.surface, numerics.shifting) == (
+            "sph", "pnd", "none"), spec.label
+        # the MPS gradient; the sensitivity study pairs SDAF with the SPH one on purpose
+        assert numerics.gradient == ("sph" if "sphgrad" in spec.label else "mps"), spec.label
+        assert numerics.source in ("pnd", "bdaf", "ddaf", "sdaf"), spec.label
+        time = spec.resolved()["time"]
+        if "time.dt_max" not in spec.overrides:  # the sensitivity study's dt variants
+            assert time["dt_max"] == pytest.approx(0.01 * spec.resolved()["particles"]["spacing"])
+    counted = [s for s in specs if "particles.target_count" in s.overrides]
+    if counted:
+        config = case_config(counted[0].case, dict(counted[0].overrides))
+        assert config.time.dt_max_per_spacing == 0.01 and config.numerics.gradient == "mps"
+
+
 def test_shipped_experiment_matches_shared_data() -> None:
     shared = Path(__file__).parents[1].parent / "shared" / "data"
     shipped = Path(__file__).parents[1] / "src" / "mpsflow" / "data"
