@@ -193,9 +193,10 @@ def main() -> None:
               f"{ratio['median']:.4f} ({m0:.4f}-{m1:.4f}); {ratio['total']:.4f} "
               f"({t0:.4f}-{t1:.4f})")
     for p in packages:
-        result[f"{p}_time"] = float(sims[p].time)
-    print(f"simulated time reached: baseline {sims[BASELINE].time:.5f} s, this "
-          f"{sims['mpsflow'].time:.5f} s (the same steps; the ratio is the dt ratio)")
+        result[f"{p}_dt"] = float(sims[p].clock.dt)
+    print(f"dt of the last step: baseline {sims[BASELINE].clock.dt:.4g} s, this "
+          f"{sims['mpsflow'].clock.dt:.4g} s (cost per simulated second: the step ratio "
+          "times their inverse ratio)")
     old_p = sims[BASELINE].state.pressure
     new_p = sims["mpsflow"].state.pressure
     same = old_p.shape == new_p.shape
