@@ -86,9 +86,14 @@ def test_corrected_gradient_is_exact_for_linear_fields_at_surface_and_wall():
     assert np.all(exact[~fluid] == 0.0)
 
 
+#: Field coefficients: no subnormal numbers (below 2.2e-308 a double keeps fewer than 53
+#: bits, so the relative round-off bound below cannot hold; hypothesis found ay = 2.2e-313).
+COEFFICIENT = st.floats(-1e4, 1e4, allow_subnormal=False)
+
+
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), jitter=st.floats(0.0, 0.4),
-       ax=st.floats(-1e4, 1e4), ay=st.floats(-1e4, 1e4), c=st.floats(-1e4, 1e4))
+       ax=COEFFICIENT, ay=COEFFICIENT, c=COEFFICIENT)
 def test_corrected_gradient_of_a_random_linear_field_is_exact(seed, jitter, ax, ay, c):
     pos, kind = tank(seed, shape=(10, 10), jitter=jitter)
     a = np.array([ax, ay])
