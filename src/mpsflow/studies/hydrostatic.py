@@ -57,12 +57,18 @@ def _base(spacing_or_count: dict[str, Any], end_time: float, frame_interval: flo
     return out
 
 
+def _paper(spacing_or_count: dict[str, Any], end_time: float, frame_interval: float,
+           **extra: Any) -> dict[str, Any]:
+    """:func:`_base` in the paper's scheme (:data:`mpsflow.config.PAPER_SCHEME`)."""
+    return _base({**PAPER_SCHEME, **spacing_or_count}, end_time, frame_interval, **extra)
+
+
 def formulas_specs(reduced: bool = False) -> list[RunSpec]:
     """Runs of hydrostatic-formulas: one per source term at the base resolution."""
     sc = _scale(reduced)
-    return [RunSpec(src, "hydrostatic", _base({**PAPER_SCHEME, "particles.spacing": sc["spacing"]},
-                                              sc["end_time"], sc["frame_interval"],
-                                              **{"numerics.source": src}))
+    return [RunSpec(src, "hydrostatic", _paper({"particles.spacing": sc["spacing"]},
+                                               sc["end_time"], sc["frame_interval"],
+                                               **{"numerics.source": src}))
             for src in SOURCES]
 
 
@@ -70,8 +76,8 @@ def resolution_specs(reduced: bool = False) -> list[RunSpec]:
     """Runs of hydrostatic-resolution: every source at every particle count."""
     sc = _scale(reduced)
     return [RunSpec(f"{src}-n{count}", "hydrostatic",
-                    _base({**PAPER_SCHEME, "particles.target_count": count}, sc["end_time"],
-                          sc["end_time"] / 2, **{"numerics.source": src}))
+                    _paper({"particles.target_count": count}, sc["end_time"],
+                           sc["end_time"] / 2, **{"numerics.source": src}))
             for count in sc["counts"] for src in SOURCES]
 
 
@@ -96,14 +102,14 @@ def sensitivity_specs(reduced: bool = False) -> list[RunSpec]:
     for name, extra in _variants(spacing).items():
         for src in SOURCES:
             specs.append(RunSpec(f"{src}-{name}", "hydrostatic",
-                                 _base({**PAPER_SCHEME, "particles.spacing": spacing},
-                                       sc["end_time"], sc["end_time"] / 2,
-                                       **{"numerics.source": src}, **extra)))
+                                 _paper({"particles.spacing": spacing},
+                                        sc["end_time"], sc["end_time"] / 2,
+                                        **{"numerics.source": src}, **extra)))
         specs.append(RunSpec(f"sdaf+sphgrad-{name}", "hydrostatic",
-                             _base({**PAPER_SCHEME, "particles.spacing": spacing},
-                                   sc["end_time"], sc["end_time"] / 2,
-                                   **{"numerics.source": "sdaf", "numerics.gradient": "sph"},
-                                   **extra)))
+                             _paper({"particles.spacing": spacing},
+                                    sc["end_time"], sc["end_time"] / 2,
+                                    **{"numerics.source": "sdaf", "numerics.gradient": "sph"},
+                                    **extra)))
     return specs
 
 
