@@ -67,6 +67,37 @@ class NoShifting(ShiftingModel):
         return None
 
 
+@njit(cache=True, inline="always")
+def _concentration_gradient(position, kind, conc, indptr, indices, i, h, alpha, volume,  # noqa: ANN001, ANN202, PLR0913
+                            corrected):
+    """<grad C>_i = sum_j V0 (C_j - C_i) grad_i W_ij over fluid and wall j, or with
+    ``corrected`` that sum times the inverse of the corrective matrix
+    sum_j V0 (r_j - r_i) x grad_i W_ij: the gradient of the surface normal in
+    :func:`shift_displacement`, summed only on the rows that need one."""
+    d = position.shape[1]
+    gx = gy = gz = 0.0
+    mxx = mxy = mxz = myy = myz = mzz = 0.0
+    for p in range(indptr[i], indptr[i + 1]):
+        j = indices[p]
+        if kind[j] == DUMMY:
+            continue
+        dx, dy, dz = pair_difference(position, i, j)
+        f = -volume * quadratic_dw_over_r(math.sqrt(dx * dx + dy * dy + dz * dz), h, alpha)
+        dc = conc[j] - conc[i]
+        gx += f * dc * dx
+        gy += f * dc * dy
+        gz += f * dc * dz
+        mxx += f * dx * dx
+        mxy += f * dx * dy
+        mxz += f * dx * dz
+        myy += f * dy * dy
+        myz += f * dy * dz
+        mzz += f * dz * dz
+    if corrected:
+        return solve_corrected((mxx, mxy, mxz, myy, myz, mzz), (gx, gy, gz), d, 1.0, 1e-6)
+    return gx, gy, gz
+
+
 @njit(cache=True, parallel=PARALLEL)
 def shift_displacement(position, velocity, kind, surface, conc, indptr, indices, h, alpha,  # noqa: ANN001, ANN201, PLR0913
                        volume, coefficient, tensile, exponent, w_spacing, corrected,
@@ -99,37 +130,22 @@ def shift_displacement(position, velocity, kind, surface, conc, indptr, indices,
             continue
         near = surface[i]
         cx = cy = cz = 0.0  # grad C_i (with the tensile term)
-        gx = gy = gz = 0.0  # <grad C>_i of the field C
-        mxx = mxy = mxz = myy = myz = mzz = 0.0
         for p in range(indptr[i], indptr[i + 1]):
             j = indices[p]
             dx, dy, dz = pair_difference(position, i, j)  # r_j - r_i
             r = math.sqrt(dx * dx + dy * dy + dz * dz)
-            if r >= 2.0 * h:
-                continue
-            near |= surface[j]
-            # V0 grad_i W_ij = f (r_j - r_i), f = -V0 W'/r >= 0: toward j
+            # V0 grad_i W_ij = f (r_j - r_i), f = -V0 W'/r >= 0 (0 beyond 2h): toward j
             f = -volume * quadratic_dw_over_r(r, h, alpha)
-            t = f * (1.0 + tensile * (quadratic_w(r, h, alpha) / w_spacing) ** exponent)
-            cx += t * dx
-            cy += t * dy
-            cz += t * dz
-            if kind[j] != DUMMY:
-                dc = conc[j] - conc[i]
-                gx += f * dc * dx
-                gy += f * dc * dy
-                gz += f * dc * dz
-                mxx += f * dx * dx
-                mxy += f * dx * dy
-                mxz += f * dx * dz
-                myy += f * dy * dy
-                myz += f * dy * dz
-                mzz += f * dz * dz
+            if tensile != 0.0:
+                f *= 1.0 + tensile * (quadratic_w(r, h, alpha) / w_spacing) ** exponent
+            cx += f * dx
+            cy += f * dy
+            cz += f * dz
+            near |= surface[j] and r < 2.0 * h
         sx, sy, sz = -diffusion * cx, -diffusion * cy, -diffusion * cz
         if near:
-            if corrected:  # the corrective matrix is sum_j f (r_j - r_i) x (r_j - r_i)
-                gx, gy, gz = solve_corrected((mxx, mxy, mxz, myy, myz, mzz),
-                                              (gx, gy, gz), d, 1.0, 1e-6)
+            gx, gy, gz = _concentration_gradient(position, kind, conc, indptr, indices, i, h,
+                                                 alpha, volume, corrected)
             norm = math.sqrt(gx * gx + gy * gy + gz * gz)
             if norm == 0.0:
                 continue
