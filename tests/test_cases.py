@@ -18,6 +18,7 @@ import pytest
 
 import mpsflow.cases as cases
 from mpsflow.cases.hydrostatic import PROBE_P, exact_pressure
+from mpsflow.cases.martin_moyce import leading_edge, surge_front
 from mpsflow.config import PAPER_SCHEME
 from mpsflow.particles import FLUID
 
@@ -117,3 +118,16 @@ def test_dam_break_surge_front(dam_break_run: tuple) -> None:
     assert 0.72 < fronts[0] < fronts[1] < fronts[2], fronts
     assert fronts[2] > 1.0
     assert all(f < r for f, r in zip(fronts, ritter, strict=True)), (fronts, ritter)
+
+
+def test_the_leading_edge_counts_a_film_the_surge_front_leaves_out() -> None:
+    # a body of fluid up to x = 0.1 on the floor, a film one particle thick ahead of it
+    # with gaps of 2.4 l0 (a dam break's tongue before the impact), and a droplet above
+    l0 = 0.005
+    body = np.array([(x, y) for x in np.arange(0.0, 0.1, l0) for y in np.arange(0.0, 0.05, l0)])
+    film = np.array([(0.1 + 2.4 * l0 * k, 0.5 * l0) for k in range(1, 5)])
+    droplet = np.array([[0.3, 10.0 * l0]])
+    x, y = np.vstack([body, film, droplet]).T
+    assert surge_front(x, y, l0) == pytest.approx(body[:, 0].max())
+    assert leading_edge(x, y, l0) == pytest.approx(film[-1, 0])
+    assert np.isnan(leading_edge(x[-1:], y[-1:], l0))  # nothing on the floor

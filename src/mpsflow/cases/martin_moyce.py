@@ -46,3 +46,11 @@ def surge_front(x: np.ndarray, y: np.ndarray, spacing: float, floor: float = 0.0
         return float("nan")
     gaps = np.flatnonzero(np.diff(near) > 2.0 * spacing)
     return float(near[gaps[0]] if gaps.size else near[-1])
+
+
+def leading_edge(x: np.ndarray, y: np.ndarray, spacing: float, floor: float = 0.0) -> float:
+    """Largest x of the fluid particles within 3 l0 of the floor (m): the first fluid to
+    reach a wall downstream, a film one particle thick included, which
+    :func:`surge_front`'s gap test leaves out."""
+    near = x[y < floor + 3.0 * spacing]
+    return float(near.max()) if near.size else float("nan")

@@ -67,8 +67,9 @@ Metrics of a run (``run_row``; ``l0`` the run's spacing, statistics after 0.2 s)
 * dam break: noise index of p_A, arrival (first sample above 0.1 rho g H), first
   peak (:func:`.dam_break.impact`), plateau (mean p_A / rho g H over
   ``dam_break.PLATEAU`` in t sqrt(g/H)), the front's arrival at the wall (the
-  surge front of :func:`.martin_moyce.surge_front` reaching l0 from the wall,
-  interpolated between frames) and the impact delay (arrival at A minus it);
+  fluid's leading edge on the floor, :func:`.martin_moyce.leading_edge`, reaching l0
+  from the wall, interpolated between frames) and the impact delay (arrival at A
+  minus it);
 * ``zhou-1999``: the row of :func:`.dam_break.zhou_row` plus the impact delay
   (arrival at the sensor minus the front gauge's first wet sample);
 * Martin & Moyce: RMS relative front deviation (:func:`.dam_break.front_deviation`);
@@ -99,7 +100,7 @@ from .. import io
 from ..cases import zhou
 from ..cases.dam_break import COLUMN_HEIGHT, TANK_WIDTH
 from ..cases.hydrostatic import HEIGHT, PROBE_P, WIDTH
-from ..cases.martin_moyce import surge_front
+from ..cases.martin_moyce import leading_edge
 from ..config import PAPER_SCHEME
 from ..methods import (
     GRADIENTS,
@@ -314,7 +315,7 @@ def _dam_break_row(run_dir: Path, l0: float) -> dict[str, Any]:
     times, fronts = [], []
     for ft, fluid, frame in _frames(run_dir):
         times.append(ft)
-        fronts.append(surge_front(frame["points"][fluid, 0], frame["points"][fluid, 1], l0))
+        fronts.append(leading_edge(frame["points"][fluid, 0], frame["points"][fluid, 1], l0))
     front = metrics.crossing_time(np.asarray(times), np.asarray(fronts), TANK_WIDTH - l0)
     return {"noise_index_wall": row["noise_index_p"], "arrival_s": row["arrival_s"],
             "front_at_wall_s": front, "impact_delay_s": row["arrival_s"] - front,
