@@ -116,7 +116,8 @@ class Physics(_Model):
 
     density: Annotated[float, _within(1e-3, 1e6, "kg/m^3")] = Field(
         1000.0, gt=0, description="reference density rho0 (kg/m^3)")
-    gravity: Acceleration = Field([0.0, -9.81], description="gravity vector (m/s^2)")
+    gravity: Acceleration = Field([0.0, -9.81], description="gravity vector (m/s^2); "
+                                  "default -9.81 along the last axis (y in 2D, z in 3D)")
     viscosity: Annotated[float, _within(0.0, 10.0, "m^2/s")] = Field(
         1.0e-6, ge=0, description="kinematic viscosity nu (m^2/s)")
 
@@ -412,6 +413,18 @@ class CaseConfig(_Model):
                               f"{what}" + ("" if isinstance(value, bool) else
                                            " (write it without quotes)"))
         return data
+
+    @model_validator(mode="before")
+    @classmethod
+    def _gravity_of_the_dimension(cls, data: Any) -> Any:
+        """Gravity not given: -9.81 m/s^2 along the last axis of the case's dimension."""
+        if not isinstance(data, dict) or data.get("dimension", 2) not in (2, 3):
+            return data  # the field's own check names a wrong dimension
+        physics = data.get("physics", {})
+        if not isinstance(physics, dict) or "gravity" in physics:
+            return data
+        down = [0.0] * (int(data.get("dimension", 2)) - 1) + [-9.81]
+        return {**data, "physics": {**physics, "gravity": down}}
 
     @model_validator(mode="after")
     def _geometry(self) -> CaseConfig:
