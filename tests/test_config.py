@@ -157,13 +157,18 @@ def test_a_component_option_given_as_text_is_refused_naming_it(key: str) -> None
     validate_config({**base(), "numerics": {key: opt.default}})
 
 
-@pytest.mark.parametrize(("dimension", "down"), [(2, [0.0, -9.81]), (3, [0.0, 0.0, -9.81])])
-def test_gravity_not_given_points_down_the_last_axis_of_the_dimension(
-        dimension: int, down: list[float]) -> None:
+@pytest.mark.parametrize(("dimension", "down", "re_lap"),
+                         [(2, [0.0, -9.81], 4.0), (3, [0.0, 0.0, -9.81], 2.6)])
+def test_defaults_not_given_are_those_of_the_dimension(
+        dimension: int, down: list[float], re_lap: float) -> None:
     block = {"lower": [0.0] * dimension, "upper": [0.2] * dimension}
     config = validate_config({"dimension": dimension, "particles": {"spacing": 0.02},
                               "fluid": [block]})
     assert config.physics.gravity == down
+    assert config.numerics.laplacian_radius == re_lap
+    given = validate_config({"dimension": dimension, "particles": {"spacing": 0.02},
+                             "fluid": [block], "numerics": {"laplacian_radius": 3.1}})
+    assert given.numerics.laplacian_radius == 3.1
     # a gravity of the other dimension is refused in one line naming the field
     other = [0.0] * (5 - dimension - 1) + [-9.81]
     with pytest.raises(ConfigError, match=r"^physics.gravity = .*needs \d components"):

@@ -234,7 +234,8 @@ class Numerics(_Model):
     gradient: str = _choice(GRADIENTS, "mps-gc")
     smoothing_length: float = Field(1.3, ge=0.8, le=3.0, description="kernel h (l0)")
     pnd_radius: float = Field(2.1, ge=1.2, le=5.0, description="r_e of PND and gradient (l0)")
-    laplacian_radius: float = Field(4.0, ge=1.2, le=6.0, description="r_e of MPS Laplacian (l0)")
+    laplacian_radius: float = Field(4.0, ge=1.2, le=6.0,
+                                    description="r_e of MPS Laplacian (l0); 2.6 in 3D")
     sort_interval: int = Field(
         100, ge=0, description="steps between re-sorting the particles along the Z-curve of the "
         "neighbour search's cells (memory locality of neighbour loops); 0: never")
@@ -382,6 +383,16 @@ class Health(_Model):
         10, ge=1, description="consecutive unconverged PPE steps that stop the run")
 
 
+#: Defaults that depend on the dimension, by (section, key): gravity along the last axis;
+#: the MPS Laplacian's r_e (the viscous term's) 4 l0 in 2D as in the paper, and 2.6 l0 =
+#: 2h in 3D, where 4 l0 would take some 270 neighbours and was less accurate
+#: (docs/performance.md, "3D radii").
+DIMENSION_DEFAULTS: dict[tuple[str, str], dict[int, Any]] = {
+    ("physics", "gravity"): {2: [0.0, -9.81], 3: [0.0, 0.0, -9.81]},
+    ("numerics", "laplacian_radius"): {2: 4.0, 3: 2.6},
+}
+
+
 class CaseConfig(_Model):
     """A complete, runnable case."""
 
@@ -416,15 +427,16 @@ class CaseConfig(_Model):
 
     @model_validator(mode="before")
     @classmethod
-    def _gravity_of_the_dimension(cls, data: Any) -> Any:
-        """Gravity not given: -9.81 m/s^2 along the last axis of the case's dimension."""
+    def _defaults_of_the_dimension(cls, data: Any) -> Any:
+        """The keys of :data:`DIMENSION_DEFAULTS` not given take their dimension's value."""
         if not isinstance(data, dict) or data.get("dimension", 2) not in (2, 3):
             return data  # the field's own check names a wrong dimension
-        physics = data.get("physics", {})
-        if not isinstance(physics, dict) or "gravity" in physics:
-            return data
-        down = [0.0] * (int(data.get("dimension", 2)) - 1) + [-9.81]
-        return {**data, "physics": {**physics, "gravity": down}}
+        d = int(data.get("dimension", 2))
+        for (section, key), values in DIMENSION_DEFAULTS.items():
+            table = data.get(section, {})
+            if isinstance(table, dict) and key not in table:
+                data = {**data, section: {**table, key: values[d]}}
+        return data
 
     @model_validator(mode="after")
     def _geometry(self) -> CaseConfig:
