@@ -334,6 +334,12 @@ def _times(text: str | None) -> list[float] | None:
                           "e.g. 0.1,0.2") from None
 
 
+_slice_y = click.option(
+    "--slice-y", type=float, default=None, metavar="Y",
+    help="3D runs: y (m) of the vertical slice, the particles within l0/2 of it drawn in "
+    "x-z (default: the particle row nearest the middle)")
+
+
 @main.command()
 @click.argument("run_dir", type=click.Path(path_type=Path))
 @click.option("--field", default="pressure", show_default=True,
@@ -346,9 +352,11 @@ def _times(text: str | None) -> list[float] | None:
               "divergence, pnd, or with _nearest")
 @click.option("--out", "out_dir", type=click.Path(), default=None,
               help="folder of the PNG files (default: RUN_DIR/plots)")
+@_slice_y
 def plot(run_dir: Path, field: str, times: str | None, probe_fields: tuple[str, ...],
-         out_dir: str | None) -> None:
-    """Plot the probe series and particle snapshots of the run in RUN_DIR as PNG files."""
+         out_dir: str | None, slice_y: float | None) -> None:
+    """Plot the probe series and particle snapshots of the run in RUN_DIR as PNG files
+    (a 3D run: an oblique view and a vertical slice per snapshot)."""
     from . import plotting
 
     try:
@@ -356,7 +364,8 @@ def plot(run_dir: Path, field: str, times: str | None, probe_fields: tuple[str, 
         written = []
         if (run_dir / "probes.csv").exists():
             written += plotting.plot_probes(run_dir, probe_fields, out)
-        written += plotting.plot_snapshots(run_dir, field, _times(times), out)
+        written += plotting.plot_snapshots(run_dir, field, _times(times), out,
+                                           slice_y=slice_y)
     except ConfigError as exc:
         _fail(exc.cli)
     except ValueError as exc:
@@ -377,14 +386,16 @@ def plot(run_dir: Path, field: str, times: str | None, probe_fields: tuple[str, 
               help="most frames in the GIF (evenly spread)")
 @click.option("--out", "out_file", type=click.Path(), default=None,
               help="GIF file (default: RUN_DIR/run_<field>.gif)")
-def animate(run_dir: Path, field: str, fps: int, max_frames: int, out_file: str | None
-            ) -> None:
-    """Write a GIF animation of the frames of the run in RUN_DIR."""
+@_slice_y
+def animate(run_dir: Path, field: str, fps: int, max_frames: int, out_file: str | None,
+            slice_y: float | None) -> None:
+    """Write a GIF animation of the frames of the run in RUN_DIR (a 3D run: of its
+    vertical slice)."""
     from . import plotting
 
     try:
         path = plotting.animate(run_dir, field, _path(out_file, "--out"), fps=fps,
-                                max_frames=max_frames)
+                                max_frames=max_frames, slice_y=slice_y)
     except (ValueError, OSError) as exc:
         _fail(str(exc))
     click.echo(str(path))
