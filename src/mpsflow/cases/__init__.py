@@ -18,7 +18,7 @@ from typing import Any
 from ..config import CaseConfig, ConfigError, apply_overrides, validate_config
 from ..simulation import Simulation
 from .dam_break import dam_break_config
-from .hydrostatic import hydrostatic_config
+from .hydrostatic import hydrostatic_3d_config, hydrostatic_config
 from .martin_moyce import martin_moyce_config
 from .zhou import zhou_config
 
@@ -37,6 +37,11 @@ CASES: dict[str, CaseInfo] = {
         "hydrostatic",
         "water 0.36 m x 0.48 m at rest in a tank; pressure at P against rho g h (paper Figs 2-6)",
         hydrostatic_config,
+    ),
+    "hydrostatic-3d": CaseInfo(
+        "hydrostatic-3d",
+        "the hydrostatic tank in 3D: water 0.36 x 0.36 x 0.48 m at rest; pressure at P",
+        hydrostatic_3d_config,
     ),
     "dam-break": CaseInfo(
         "dam-break",

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import cpu_time, dam_break, hydrostatic, schemes
+from . import cpu_time, dam_break, hydrostatic, hydrostatic_3d, schemes
 from .runner import ProgressHook, RunningHook, RunSpec, run_all
 
 if TYPE_CHECKING:
@@ -58,6 +58,10 @@ STUDIES: dict[str, Study] = {
         "hydrostatic-sensitivity",
         "formulas under density models, kernel widths, dt_max, SDAF + SPH gradient",
         hydrostatic.sensitivity_specs, hydrostatic.analyze_sensitivity),
+    "hydrostatic-3d": Study(
+        "hydrostatic-3d",
+        "the 3D tank at rest at l0 = 20 and 12 mm, 2 s: pressure at P against rho g h",
+        hydrostatic_3d.specs, hydrostatic_3d.analyze),
     "martin-moyce": Study(
         "martin-moyce",
         "column collapse front against Martin & Moyce (1952), per formula and resolution",
