@@ -1,13 +1,19 @@
-"""3D end to end (issue 25): the reduced hydrostatic-3d study against rho g h."""
+"""3D end to end (issue 25): the reduced hydrostatic-3d study against rho g h, and the
+square face of a 3D wall pressure sensor."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+import pytest
 from PIL import Image
 
+from mpsflow.cases.hydrostatic import hydrostatic_3d_config
+from mpsflow.config import ConfigError, validate_config
+from mpsflow.geometry import FluidBlock, Tank, build_particles
 from mpsflow.io import read_csv
+from mpsflow.probes import ProbeRecorder, Sensor
 from mpsflow.studies import run_study
 from mpsflow.studies.hydrostatic_3d import ERROR_TARGET_PCT
 
@@ -25,3 +31,33 @@ def test_reduced_hydrostatic_3d_study_reads_rho_g_h_and_keeps_every_particle_in(
     assert np.isfinite(table["noise_index_p"][0])
     with Image.open(tmp_path / "hydrostatic_3d_pressure.png") as image:
         assert image.width > 300 and image.height > 200
+
+
+L0 = 0.01
+
+
+@pytest.mark.parametrize(("centre", "size", "normal"), [
+    ([0.2, 0.1, 0.06], 0.04, [-1.0, 0.0, 0.0]),  # the x = 0.2 wall, 4 x 4 whole footprints
+    ([0.0, 0.1, 0.06], 0.035, [1.0, 0.0, 0.0]),  # the x = 0 wall, edge footprints 0.75
+    ([0.1, 0.1, 0.0], 0.05, [0.0, 0.0, 3.0]),    # the floor, the normal is normalised
+])
+def test_3d_sensor_averages_a_linear_field_over_its_square_face(
+        centre: list[float], size: float, normal: list[float]) -> None:
+    state = build_particles(L0, [FluidBlock([0.0, 0.0, 0.0], [0.2, 0.2, 0.15])],
+                            Tank([0.0, 0.0, 0.0], [0.2, 0.2, 0.2]))
+    x, y, z = state.position.T
+    state.pressure = 1000.0 + 3000.0 * x - 2000.0 * y + 5000.0 * z
+    recorder = ProbeRecorder(["S"], [centre], 1.3 * L0, 1.0, L0, [Sensor(size, normal)])
+    average, weight = recorder.sensor_average(state, 0)
+    cx, cy, cz = centre
+    assert average[0] == pytest.approx(1000.0 + 3000.0 * cx - 2000.0 * cy + 5000.0 * cz,
+                                       rel=1e-12)
+    assert weight * L0**2 == pytest.approx(size**2)  # the footprints tile the square face
+
+
+def test_a_3d_sensor_normal_off_the_axes_is_refused_in_one_line() -> None:
+    data = hydrostatic_3d_config()
+    data["probes"] = [{"name": "S", "position": [0.36, 0.18, 0.1], "sensor_size": 0.04,
+                       "sensor_normal": [-1.0, 1.0, 0.0]}]
+    with pytest.raises(ConfigError, match=r"^probes\.0\.sensor_normal = .*one axis"):
+        validate_config(data)

@@ -172,7 +172,8 @@ class Probe(_Model):
     position: Vector = Field(description="position (m); a sensor's centre on a wall's inner face")
     sensor_size: Annotated[float | None, _within(0.0, MAX_LENGTH, "m")] = Field(
         None, gt=0, description="sensor face size (m): average the wall-adjacent particles "
-        "within sensor_size/2 of the position along the wall; default: kernel average")
+        "within sensor_size/2 of the position along the wall (a square face in 3D); "
+        "default: kernel average")
     sensor_normal: Vector | None = Field(
         None, description="normal of the sensor's wall, pointing into the fluid (normalised)")
 
@@ -460,6 +461,11 @@ class CaseConfig(_Model):
         for name, vec in vectors:
             if vec is not None and len(vec) != d:
                 raise ConfigError(f"{name} = {vec}: needs {d} components (dimension = {d})")
+        for i, p in enumerate(self.probes):
+            if d == 3 and p.sensor_normal is not None and np.count_nonzero(p.sensor_normal) != 1:
+                raise ConfigError(f"probes.{i}.sensor_normal = {p.sensor_normal}: a 3D sensor's "
+                                  "face is square with sides along the coordinate axes, so its "
+                                  "normal must lie along one axis (e.g. [-1, 0, 0])")
         for name, box in boxes:
             if any(lo >= hi for lo, hi in zip(box.lower, box.upper, strict=True)):
                 raise ConfigError(f"{name}: lower {box.lower} must be below upper {box.upper} "

@@ -19,10 +19,13 @@ term b_i, the velocity divergence D_i used in the PPE and the PND:
 
     1. the *footprints* are the wall particles k of the first wall layer
        (-l0 < z_k < 0; the layer's centres sit l0/2 behind the face) with
-       |t_k| < s/2 + l0/2. Each covers l0 of the face (in 3D a square l0 x l0);
-       its weight w_k = clip((s/2 - |t_k|)/l0 + 1/2, 0, 1) is the fraction of
-       its width inside the sensor, so sum_k w_k l0 = s on a flat wall
-       whatever the spacing;
+       |t_k| < s/2 + l0/2. Each covers l0 of the face; its weight
+       w_k = clip((s/2 - |t_k|)/l0 + 1/2, 0, 1) is the fraction of its width
+       inside the sensor, so sum_k w_k l0 = s on a flat wall whatever the
+       spacing. In 3D the face is the square s x s with sides along the two
+       coordinate axes in the wall (a 3D sensor's normal is a coordinate axis),
+       each footprint a square l0 x l0 weighted by the product of its two
+       fractions, so sum_k w_k l0^2 = s^2;
     2. every fluid particle with |z_j| < l0 (the fluid layer touching the
        face) is assigned to the footprint with the nearest tangential position,
        if that is within l0/2 (l0/sqrt(2) in 3D);
@@ -152,7 +155,13 @@ def _sensor(position, kind, fields, centre, normal, size, l0):
         if not (-l0 < z < 0.0):
             continue
         t2 = _tangential(position, i, centre, normal, z, tang, count)
-        w = min(max((half - np.sqrt(t2)) / l0 + 0.5, 0.0), 1.0)
+        if d == 3:  # the square face: a fraction per tangential axis
+            w = 1.0
+            for c in range(d):
+                if normal[c] == 0.0:
+                    w *= min(max((half - abs(tang[count, c])) / l0 + 0.5, 0.0), 1.0)
+        else:
+            w = min(max((half - np.sqrt(t2)) / l0 + 0.5, 0.0), 1.0)
         if w > WEIGHT_FLOOR:
             feet[count] = i
             weight[count] = w
