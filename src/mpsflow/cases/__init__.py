@@ -20,6 +20,7 @@ from ..simulation import Simulation
 from .dam_break import dam_break_config
 from .hydrostatic import hydrostatic_3d_config, hydrostatic_config
 from .martin_moyce import martin_moyce_config
+from .spheric_test2 import spheric_test2_config
 from .zhou import zhou_config
 
 
@@ -57,6 +58,12 @@ CASES: dict[str, CaseInfo] = {
         "zhou-1999",
         "Zhou et al. (1999) dam break: 1.2 m x 0.6 m column, 3.22 m tank; wall pressure, heights",
         zhou_config,
+    ),
+    "spheric-test2": CaseInfo(
+        "spheric-test2",
+        "MARIN 3D dam break with a box obstacle (SPHERIC Test 2): heights H1-H4, pressures "
+        "P1-P8",
+        spheric_test2_config,
     ),
 }
 
