@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import cpu_time, dam_break, hydrostatic, hydrostatic_3d, schemes
+from . import cpu_time, dam_break, hydrostatic, hydrostatic_3d, schemes, spheric_test2
 from .runner import ProgressHook, RunningHook, RunSpec, run_all
 
 if TYPE_CHECKING:
@@ -75,6 +75,11 @@ STUDIES: dict[str, Study] = {
         "zhou-1999",
         "Zhou et al. (1999) dam break at 20 and 10 mm: wall pressure, water heights, impact table",
         dam_break.zhou_specs, dam_break.analyze_zhou),
+    "spheric-test2": Study(
+        "spheric-test2",
+        "MARIN 3D dam break (SPHERIC Test 2) at l0 = 40, 30, 20 mm, 6 s: heights H1-H4, "
+        "pressures P1-P8 against the measurements, targets table",
+        spheric_test2.specs, spheric_test2.analyze),
     "schemes": Study(
         "schemes",
         "every scheme (sources x operators x shifting x surface x walls, pruned) on the "
