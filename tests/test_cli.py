@@ -102,7 +102,8 @@ def test_study_command_lists_and_rejects() -> None:
     listed = mpsflow("study")
     assert listed.returncode == 0
     names = ("hydrostatic-formulas", "hydrostatic-resolution", "hydrostatic-sensitivity",
-             "martin-moyce", "dam-break-formulas", "zhou-1999", "schemes", "cpu-time")
+             "hydrostatic-3d", "martin-moyce", "dam-break-formulas", "zhou-1999",
+             "spheric-test2", "schemes", "cpu-time")
     for name in names:
         assert name in listed.stdout
     bad = mpsflow("study", "no-such-study")
