@@ -5,6 +5,7 @@
   (:func:`mpsflow.operators.sph_laplacian_factor`) in matrix form, and the tests check
   the matrix against this operator and the operator against the spec's tables.
 * :func:`apply_v_cycle` applies one AMG V-cycle to a single right-hand side.
+* :func:`fluid_inside_tank`: no fluid particle beyond the first wall layer (2D and 3D).
 """
 
 from __future__ import annotations
@@ -16,9 +17,10 @@ from numba import njit, prange
 from mpsflow.compiled import FASTMATH, PARALLEL
 from mpsflow.kernels import QUADRATIC_SUPPORT
 from mpsflow.operators import sph_laplacian_factor
-from mpsflow.particles import DUMMY
+from mpsflow.particles import DUMMY, FLUID
 from mpsflow.pressure.amg import Hierarchy, v_cycle_function
 from mpsflow.rows import squared_distance
+from mpsflow.simulation import Simulation
 
 
 @njit(cache=True, inline="always")
@@ -64,3 +66,18 @@ def apply_v_cycle(hierarchy: Hierarchy, matrix: sp.csr_matrix, rhs: np.ndarray) 
     """One V-cycle of ``hierarchy``, smoothing ``matrix`` on the finest level, applied to
     ``rhs`` once (see :func:`mpsflow.pressure.amg.v_cycle_function` for repeated applications)."""
     return v_cycle_function(hierarchy, matrix)(rhs)
+
+
+def fluid_inside_tank(sim: Simulation) -> bool:
+    """True when no fluid particle has passed the centre line of the first wall layer.
+
+    The first wall layer's centres lie l0/2 outside the tank's inner faces; a fluid
+    particle beyond them has gone through the wall.
+    """
+    tank = sim.config.tank
+    assert tank is not None
+    pos = sim.state.position[sim.state.kind == FLUID]
+    lower = np.asarray(tank.lower) - 0.5 * sim.spacing
+    upper = np.asarray(tank.upper) + 0.5 * sim.spacing
+    inside = (pos >= lower).all(axis=1) & (pos[:, :-1] <= upper[:-1]).all(axis=1)
+    return bool(inside.all())

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import fluid_inside_tank
 
 import mpsflow.cases as cases
 from mpsflow.cases.hydrostatic import PROBE_P, exact_pressure
@@ -40,21 +41,6 @@ HYDROSTATIC_END = {"pnd": 2.0, "bdaf": 1.0, "ddaf": 1.0, "sdaf": 1.0, "default":
 #: t = 0.2-2.0 s; so it runs to 2 s, with a bound of 10 %. The default scheme measured
 #: +0.15 % (0.2-1.0 s) and +0.36 % (0.2-2.0 s); its bound is the issue's 1.5 % at 4x dt_max.
 HYDROSTATIC_BOUND = {"pnd": 0.10, "bdaf": 0.02, "ddaf": 0.02, "sdaf": 0.04, "default": 0.015}
-
-
-def fluid_inside_tank(sim: cases.Simulation) -> bool:
-    """True when no fluid particle has passed the centre line of the first wall layer.
-
-    The first wall layer's centres lie l0/2 outside the tank's inner faces; a fluid
-    particle beyond them has gone through the wall.
-    """
-    tank = sim.config.tank
-    assert tank is not None
-    pos = sim.state.position[sim.state.kind == FLUID]
-    lower = np.asarray(tank.lower) - 0.5 * sim.spacing
-    upper = np.asarray(tank.upper) + 0.5 * sim.spacing
-    inside = (pos >= lower).all(axis=1) & (pos[:, :-1] <= upper[:-1]).all(axis=1)
-    return bool(inside.all())
 
 
 @pytest.fixture(scope="module", params=sorted(HYDROSTATIC_BOUND))

@@ -455,3 +455,22 @@ def test_sigkill_at_a_random_moment_leaves_complete_files(tmp_path: Path) -> Non
     assert steps.tolist() == list(range(1, steps[-1] + 1)), f"seed {seed}"
     frames = read_pvd(out / "run.pvd")
     assert sorted(p.name for p in (out / "frames").iterdir()) == [p.name for _, p in frames]
+
+
+def test_a_3d_run_with_an_obstacle_resumes_bit_for_bit(tmp_path: Path, one_thread) -> None:
+    # the MARIN dam break at l0 = 80 mm (obstacle, square wall sensors, height gauges),
+    # 0.1 s (32 steps), stopped after step 15
+    overrides = {"particles.spacing": 0.08, "time.end_time": 0.1,
+                 "output.frame_interval": 0.05, "output.checkpoint_interval": 0.0}
+    straight = Simulation(cases.case_config("spheric-test2", overrides))
+    expected = straight.run(out_dir=tmp_path / "a")
+    interrupted = Simulation(cases.case_config("spheric-test2", overrides))
+    part = interrupted.run(out_dir=tmp_path / "b", callbacks=[StopAt(15)])
+    assert part.status == "interrupted"
+    resumed = Simulation.resume(tmp_path / "b")
+    result = resumed.run()
+    assert result.status == "completed" and resumed.step_count == straight.step_count
+    same_state(straight, resumed)
+    for name, column in expected.probes.items():
+        assert np.array_equal(column, result.probes[name]), name
+    same_files(tmp_path / "a", tmp_path / "b")

@@ -7,13 +7,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import fluid_inside_tank
 from PIL import Image
 
+from mpsflow.cases import case_config
 from mpsflow.cases.hydrostatic import hydrostatic_3d_config
 from mpsflow.config import ConfigError, validate_config
 from mpsflow.geometry import FluidBlock, Tank, build_particles
 from mpsflow.io import read_csv
+from mpsflow.methods import REGISTRIES
+from mpsflow.particles import FLUID
 from mpsflow.probes import ProbeRecorder, Sensor
+from mpsflow.simulation import Simulation
 from mpsflow.studies import run_study
 from mpsflow.studies.hydrostatic_3d import ERROR_TARGET_PCT
 
@@ -61,3 +66,31 @@ def test_a_3d_sensor_normal_off_the_axes_is_refused_in_one_line() -> None:
                        "sensor_normal": [-1.0, 1.0, 0.0]}]
     with pytest.raises(ConfigError, match=r"^probes\.0\.sensor_normal = .*one axis"):
         validate_config(data)
+
+
+#: Components whose hydrostatic pressure is off in 2D as well (docs/validation/schemes.md):
+#: the PND source's swings (about 1/dt^2), and the CMPS numerators, which have no gradient
+#: of a linear pressure field inside the fluid (docs/operators.md). Measured after 12
+#: steps at l0 = 60 mm: mean fluid pressure / rho g h 0.58 (pnd), 2.2 (cmps), 1.9 (cmps-gc);
+#: the other components 1.00-1.03 (the SPH and MPS gradients 1.17 and 1.12, still in
+#: their start-up).
+OFF_IN_2D: set[tuple[str, str]] = {("numerics.source", "pnd"), ("numerics.gradient", "cmps"),
+                                   ("numerics.gradient", "cmps-gc")}
+
+
+@pytest.mark.parametrize(("key", "name"), [
+    (registry.key, name) for registry in REGISTRIES if registry.key.startswith("numerics.")
+    for name in registry.names()])
+def test_every_scheme_component_runs_in_3d(key: str, name: str) -> None:
+    # the 3D tank at l0 = 60 mm (6 x 6 x 8 fluid particles), 12 steps from rest
+    sim = Simulation(case_config("hydrostatic-3d", {"particles.spacing": 0.06, key: name}))
+    for _ in range(12):
+        sim.step()
+    state = sim.state
+    fluid = state.kind == FLUID
+    assert np.isfinite(state.pressure).all() and np.isfinite(state.velocity).all()
+    assert fluid_inside_tank(sim) and not sim.health.crossed_ids
+    z = state.position[fluid, 2]
+    ratio = state.pressure[fluid].mean() / np.mean(1000.0 * 9.81 * (0.48 - 0.03 - z))
+    if (key, name) not in OFF_IN_2D:
+        assert 0.9 < ratio < 1.25, ratio
