@@ -40,10 +40,10 @@ _TRIM_NEVER = 2**31 - 1  # the largest value mallopt takes (an int), 2 GiB
 
 _applied: bool | None = None
 
-#: Peak bytes per particle of a run, by dimension: 2D as measured at a million particles
-#: (1,500-1,800, docs/performance.md) rounded up; 3D four times that (a particle has
-#: about four times as many neighbours within the same radii, in units of l0).
-BYTES_PER_PARTICLE: dict[int, int] = {2: 2_000, 3: 8_000}
+#: Peak bytes per particle of a run, by dimension, as measured (docs/performance.md)
+#: rounded up: 2D 1,400-1,800 at up to a million particles, 3D 2,400-3,100 at 50k-1M
+#: (the MARIN dam break, with the 3D default r_e of 2.6 l0 for the MPS Laplacian).
+BYTES_PER_PARTICLE: dict[int, int] = {2: 2_000, 3: 3_500}
 
 
 def peak_bytes(particles: float, dimension: int) -> float:
