@@ -274,14 +274,18 @@ def test_compiled_screens_match_numpy(seed):
         finite = np.isfinite(p) & np.isfinite(pos).all(axis=1) & np.isfinite(vel).all(axis=1)
         kept = fluid & inside
         speed2 = np.einsum("ij,ij->i", vel[kept], vel[kept])
-        for walls in (True, False):
+        # an obstacle's first-layer box inside the tank, and none
+        solid = np.stack([np.full(d, 0.4), np.full(d, 0.6)])[None]
+        in_solid = fluid & np.all((pos > solid[0, 0]) & (pos < solid[0, 1]), axis=1)
+        for walls, solids in ((True, solid), (False, solid), (True, solid[:0])):
             flags = np.empty(n, dtype=np.uint8)
-            counts = _screen(p, pos, vel, kind, lo, up, wall_lo, wall_up, walls, flags)
+            counts = _screen(p, pos, vel, kind, lo, up, wall_lo, wall_up, walls, solids, flags)
+            crossed = (beyond & walls) | (in_solid if len(solids) else False)
             assert np.array_equal((flags & NON_FINITE) != 0, ~finite)
             assert np.array_equal((flags & OUTSIDE_DOMAIN) != 0, fluid & ~inside)
-            assert np.array_equal((flags & BEYOND_WALLS) != 0, beyond & walls)
+            assert np.array_equal((flags & BEYOND_WALLS) != 0, crossed)
             assert not (flags & ~np.uint8(7)).any()
-            assert counts[:3] == ((~finite).sum(), (fluid & ~inside).sum(), (beyond & walls).sum())
+            assert counts[:3] == ((~finite).sum(), (fluid & ~inside).sum(), crossed.sum())
             if np.isfinite(speed2).all():  # NaN speeds: the screen raises before using them
                 np.testing.assert_allclose(counts[3], speed2.max(initial=0.0), rtol=1e-14)
         for only, rows in ((FLUID, fluid), (ALL_KINDS, np.ones(n, dtype=bool))):

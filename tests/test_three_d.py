@@ -94,3 +94,20 @@ def test_every_scheme_component_runs_in_3d(key: str, name: str) -> None:
     ratio = state.pressure[fluid].mean() / np.mean(1000.0 * 9.81 * (0.48 - 0.03 - z))
     if (key, name) not in OFF_IN_2D:
         assert 0.9 < ratio < 1.25, ratio
+
+
+def test_a_fluid_particle_inside_the_obstacle_counts_as_through_a_wall() -> None:
+    sim = Simulation(case_config("spheric-test2", {"particles.spacing": 0.08}))
+    state = sim.state
+    assert sim.health.screen(state, 0, 0.0).beyond_walls == 0
+    fluid = np.flatnonzero(state.kind == FLUID)
+    # the obstacle's middle, and either side of its first layer's centre line on the
+    # water-facing side (the built box is l0/2 beyond it: 0.6635-0.8235 m at 80 mm)
+    lower, upper = sim.health.solid_bounds[0]
+    assert upper[0] == pytest.approx(0.6635 + 2 * 0.08 - 0.04)
+    state.position[fluid[0]] = 0.5 * (lower + upper)
+    state.position[fluid[1]] = [upper[0] - 1e-6, 0.0, 0.05]
+    state.position[fluid[2]] = [upper[0] + 1e-6, 0.0, 0.05]  # outside: not counted
+    screen = sim.health.screen(state, 1, 0.01)
+    assert screen.beyond_walls == 2
+    assert sorted(screen.crossed_ids) == sorted(state.ids[fluid[:2]])

@@ -144,14 +144,17 @@ class HealthMonitor:
     check off); ``initial_fluid`` is the fluid count the lost fraction refers to;
     ``tank_bounds`` are the centre lines of the tank's first wall layers (lower,
     upper), except that the last upper component is the height of the walls' top
-    (the top is open), or None without a tank.
+    (the top is open), or None without a tank; ``solid_bounds`` (k x 2 x d) are the
+    centre lines of each obstacle's first layer (lower and upper corners), inside which
+    a fluid particle has gone through the obstacle's wall.
     """
 
     def __init__(self, *, max_speed: float | None, dt_min: float | None,
                  max_lost_fraction: float, ppe_unconverged: str, max_unconverged_steps: int,
                  rtol: float, max_iterations: int, initial_fluid: int,
                  domain: tuple[np.ndarray, np.ndarray],
-                 tank_bounds: tuple[np.ndarray, np.ndarray] | None) -> None:
+                 tank_bounds: tuple[np.ndarray, np.ndarray] | None,
+                 solid_bounds: np.ndarray | None = None) -> None:
         self.max_speed = max_speed
         self.dt_min = dt_min
         self.max_lost_fraction = max_lost_fraction
@@ -162,6 +165,9 @@ class HealthMonitor:
         self.initial_fluid = initial_fluid
         self.domain = domain
         self.tank_bounds = tank_bounds
+        d = len(domain[0])
+        self.solid_bounds = (np.zeros((0, 2, d)) if solid_bounds is None
+                             else np.ascontiguousarray(solid_bounds, dtype=float))
         # the boxes of :meth:`screen` (the domain stands in for absent walls)
         self._screen_boxes = tuple(np.asarray(b, dtype=float) for b in (
             *domain, *(tank_bounds if tank_bounds is not None else domain)))
@@ -244,7 +250,7 @@ class HealthMonitor:
         flags = np.empty(state.n, dtype=np.uint8)
         non_finite, outside, beyond, speed2 = _screen(
             state.pressure, state.position, state.velocity, state.kind, *self._screen_boxes,
-            self.tank_bounds is not None, flags)
+            self.tank_bounds is not None, self.solid_bounds, flags)
         if non_finite:
             self.check_non_finite(state, step, time, np.flatnonzero(flags & NON_FINITE))
         crossed_ids, crossed_positions = state.ids[:0], state.position[:0]
@@ -416,7 +422,7 @@ def _speeds(state: ParticleState) -> np.ndarray:
 
 @njit(cache=True, parallel=PARALLEL)
 def _screen(pressure, position, velocity, kind, lower, upper, wall_lower, wall_upper,  # noqa: ANN001, ANN201
-            walls, flags):
+            walls, solids, flags):
     """One pass over the particles after a step: sets ``flags`` (:data:`NON_FINITE`,
     :data:`OUTSIDE_DOMAIN`, :data:`BEYOND_WALLS`) and returns how many particles carry
     each, and the largest squared speed of the fluid particles inside the domain.
@@ -426,8 +432,10 @@ def _screen(pressure, position, velocity, kind, lower, upper, wall_lower, wall_u
       non-zero exactly when one of them is;
     * outside the domain: a fluid particle outside the box [lower, upper]; a
       non-finite coordinate counts as outside;
-    * beyond the walls (only when ``walls``): a fluid particle below the walls' top
-      ``wall_upper[-1]`` and outside the box [wall_lower, wall_upper] open at the top.
+    * beyond the walls: (only when ``walls``) a fluid particle below the walls' top
+      ``wall_upper[-1]`` and outside the box [wall_lower, wall_upper] open at the top;
+      or a fluid particle strictly inside a box of ``solids`` (k x 2 x d: the lower
+      and upper corners of each obstacle's first layer's centre lines).
 
     Parallel over fixed blocks of :data:`_SCREEN_BLOCK` particles (the counts and the
     maximum do not depend on the thread count). The loop has no jumps, but its mix of
@@ -455,7 +463,14 @@ def _screen(pressure, position, velocity, kind, lower, upper, wall_lower, wall_u
                 inside &= (y >= lower[1]) & (y <= upper[1])
                 in_tank &= (y >= wall_lower[1]) & (y <= wall_upper[1])
             out = fluid & (not inside)
-            crossed = walls & fluid & (not in_tank) & (z < wall_upper[last])
+            in_solid = False
+            for k in range(solids.shape[0]):
+                within = True
+                for c in range(d):
+                    x_c = position[i, c]
+                    within &= (x_c > solids[k, 0, c]) & (x_c < solids[k, 1, c])
+                in_solid |= within
+            crossed = fluid & ((walls & (not in_tank) & (z < wall_upper[last])) | in_solid)
             flags[i] = np.uint8(bad) | (np.uint8(out) << 1) | (np.uint8(crossed) << 2)
             non_finite += bad
             outside += out

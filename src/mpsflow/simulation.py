@@ -206,6 +206,10 @@ class Simulation:
             upper = np.asarray(self.config.tank.upper) + 0.5 * l0
             upper[-1] = self.config.tank.upper[-1]  # the wall top
             tank_bounds = (np.asarray(self.config.tank.lower) - 0.5 * l0, upper)
+        solid_bounds = np.array([
+            [lo + 0.5 * l0, hi - 0.5 * l0] for lo, hi in
+            (geometry.Obstacle(o.lower, o.upper).box(l0) for o in self.config.obstacles)]).reshape(
+                -1, 2, self.config.dimension)
         #: The run-time health checks with their resolved limits.
         self.health = HealthMonitor(
             max_speed=max_speed, dt_min=dt_min, max_lost_fraction=health.max_lost_fraction,
@@ -213,7 +217,8 @@ class Simulation:
             max_unconverged_steps=health.max_unconverged_steps, rtol=self.config.solver.rtol,
             max_iterations=self.config.solver.max_iterations,
             initial_fluid=self.initial_counts["fluid"],
-            domain=(self.domain_lower, self.domain_upper), tank_bounds=tank_bounds)
+            domain=(self.domain_lower, self.domain_upper), tank_bounds=tank_bounds,
+            solid_bounds=solid_bounds)
         #: The state before the step in progress (or before the last one): what a
         #: checkpoint saves when a health check stops the run.
         self.last_good: _checkpoint.Snapshot | None = None
