@@ -10,7 +10,14 @@ is atomic (:mod:`mpsflow.io.atomic`):
 
 from mpsflow.io.atomic import atomic_path, atomic_write_bytes, atomic_write_text, temp_path_for
 from mpsflow.io.checkpoint import read_checkpoint, write_checkpoint
-from mpsflow.io.tables import read_csv, to_builtin, write_csv, write_json, write_toml
+from mpsflow.io.tables import (
+    read_csv,
+    read_shipped_csv,
+    to_builtin,
+    write_csv,
+    write_json,
+    write_toml,
+)
 from mpsflow.io.vtk import (
     FRAME_FIELDS,
     frame_point_data,
@@ -28,6 +35,7 @@ __all__ = [
     "frame_point_data",
     "read_checkpoint",
     "read_csv",
+    "read_shipped_csv",
     "read_frame",
     "read_pvd",
     "temp_path_for",

@@ -11,6 +11,7 @@ import io
 import json
 import os
 from collections.abc import Mapping
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -120,6 +121,13 @@ def read_csv(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
 
 
 # ------------------------------------------------------------------ JSON / TOML
+
+
+def read_shipped_csv(name: str) -> dict[str, np.ndarray]:
+    """:func:`read_csv` of the file ``name`` shipped in the package's ``data`` folder
+    (the experimental series the studies compare with)."""
+    with resources.as_file(resources.files("mpsflow") / "data" / name) as path:
+        return read_csv(path)
 
 
 def to_builtin(obj: Any, *, drop_none: bool = False) -> Any:

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -62,9 +61,7 @@ MAX_FRONT: float = 3.8
 
 def experiment() -> dict[str, np.ndarray]:
     """Martin & Moyce (1952) surge-front points (n^2 = 2), both column sizes."""
-    path = resources.files("mpsflow") / "data" / "martin_moyce_1952_surge_front.csv"
-    with resources.as_file(path) as p:
-        return io.read_csv(p)
+    return io.read_shipped_csv("martin_moyce_1952_surge_front.csv")
 
 
 def martin_moyce_specs(reduced: bool = False) -> list[RunSpec]:

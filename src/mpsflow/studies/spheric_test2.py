@@ -42,7 +42,6 @@ end minus its tolerance is not judged (n/a); one the simulation never reaches is
 from __future__ import annotations
 
 import json
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -92,15 +91,9 @@ COLUMNS: dict[str, str] = {
 }
 
 
-def _read_data(name: str) -> dict[str, np.ndarray]:
-    path = resources.files("mpsflow") / "data" / name
-    with resources.as_file(path) as p:
-        return io.read_csv(p)
-
-
 def experiment() -> dict[str, dict[str, np.ndarray]]:
     """The MARIN series: ``heights`` (time in s, H1-H4 in m), ``pressures`` (time, P1-P8 in Pa)."""
-    return {kind: _read_data(f"spheric_test2_marin_{kind}.csv")
+    return {kind: io.read_shipped_csv(f"spheric_test2_marin_{kind}.csv")
             for kind in ("heights", "pressures")}
 
 
